@@ -1,0 +1,145 @@
+# The only source of settings. Read through pipeline/config.py (typed, unknown keys rejected).
+# Switch profile with `make repro PROFILE=tiny|cpu|paper` (rewrites the line below).
+profile: cpu
+
+# Dotted overrides applied on top of the sections below. A profile scales sizes, never the graph.
+profiles:
+  tiny:        # CI smoke: the whole graph on a tiny subset, a few steps per setting
+    data.synth.p3d_per_subtype: 3
+    data.synth.cub_per_shape_type: 3
+    data.synth.image_height: 96
+    data.synth.image_width: 128
+    preprocess.image_size: 64
+    train.epochs: 2
+    train.max_steps_per_epoch: 1
+    train.batch_size: 4
+    train.artifacts_every_epochs: 1
+    eval.latency_repeats: 3
+    eval.qualitative_count: 2
+  cpu: {}      # the defaults below: the main job on a 2-core machine, synthetic data
+  paper:       # the paper's schedule, real data, for a GPU
+    data.source: real
+    preprocess.image_size: 256
+    train.epochs: 500
+    train.max_steps_per_epoch: 0
+    train.num_workers: 4
+    train.artifacts_every_epochs: 20
+    eval.latency_repeats: 100
+    eval.qualitative_count: 16
+
+data:
+  source: synthetic          # synthetic | real (then fill data.real.* with local paths)
+  on_bad_record: error       # error | skip (skips are counted in meta.json)
+  synth:
+    seed: 0
+    image_height: 192
+    image_width: 256
+    p3d_per_subtype: 24      # instances per Pascal-like CAD sub-type, all splits together
+    cub_per_shape_type: 40   # bird instances per has_shape type, all splits together
+    val_fraction: 0.1
+    test_fraction: 0.2
+    coarse_mask_resolution: 28
+    coarse_boundary_noise: 1.5
+  real:
+    cub_images: null         # .../CUB_200_2011
+    cub_annotations: null    # .../UCMR_CUB_data/cub
+    pascal_root: null        # .../PASCAL3D+_release1.1
+    pascal_masks: null       # segmenter outputs: <dir>/<source>/...
+    maskrcnn_weights: null   # optional torchvision Mask R-CNN weights to generate masks
+
+preprocess:
+  image_size: 64
+  pad_factor: 0.05
+  jitter_factor: 0.05
+  flip_probability: 0.5
+
+model:
+  nz_feat: 256
+  ico_level: 3
+  texture_size: 0            # 0 = image size (paper: 256 at 256 px)
+  deform_hidden: 512
+  deform_dropout: 0.2
+  pose_dropout: 0.5
+  imagenet_weights: null     # local torchvision resnet18 state dict; null = train from scratch
+
+loss:
+  # Paper, supplementary Table "Loss weights". The official README uses pose_reg 0.1 and
+  # style 0.005 for Pascal3D+ (paper: 2.0 and 0.05); CUB agrees with the paper.
+  p3d: {mask: 100.0, smooth_shape: 6.0, smooth_deform: 1.8, deform: 0.05, pose: 20.0,
+        pose_reg: 2.0, color: 0.03, style: 0.05, percept: 0.8}
+  cub: {mask: 20.0, smooth_shape: 1.2, smooth_deform: 0.18, deform: 0.005, pose: 2.0,
+        pose_reg: 0.1, color: 0.12, style: 0.02, percept: 3.2}
+  vgg_weights: null          # local VGG16 weights for LPIPS; null = perceptual term off
+  flip_predictions: true     # official symmetry trick (mirror GT and predicted cameras)
+
+train:
+  epochs: 12
+  batch_size: 16
+  lr: 1.0e-4
+  lr_after_subdivision: 1.0e-5
+  subdivide_at: 0.7          # paper: epoch 350 of 500
+  seed: 1234
+  deterministic: true
+  num_workers: 0
+  log_every_epochs: 1
+  artifacts_every_epochs: 4
+  amp_bf16: false
+  max_steps_per_epoch: 25    # 0 = whole split; caps CPU cost per setting
+
+eval:
+  mask_threshold: 0.5        # official code uses > 0 (about 1 px dilation)
+  voxel_resolution: 32
+  global_alignment: false    # U-CMR mean bbox alignment before 3D IoU
+  inception_weights: null    # local torchvision inception_v3 weights; null = no FID
+  latency_repeats: 20
+  qualitative_count: 6
+
+# One entry per training setting of the paper's tables; a setting shared by tables is one entry.
+settings:
+  aeroplane_n8:  {dataset: p3d, classes: [aeroplane], meanshapes: 8, masks: maskrcnn,
+                  description: "Table 2 indep., aeroplane, N = 8 CAD sub-types"}
+  car_n10:       {dataset: p3d, classes: [car], meanshapes: 10, masks: maskrcnn,
+                  description: "Table 2 indep., car, N = 10 CAD sub-types"}
+  aerocar_n2_maskrcnn: {dataset: p3d, classes: [aeroplane, car], meanshapes: 2, masks: maskrcnn,
+                  description: "Table 2 joint; supp. masks table (Mask R-CNN)"}
+  aerocar_n1:    {dataset: p3d, classes: [aeroplane, car], meanshapes: 1,
+                  description: "Table 4, 2 classes, 1 meanshape"}
+  aerocar_n2:    {dataset: p3d, classes: [aeroplane, car], meanshapes: 2,
+                  description: "Table 4, 2 classes, 2 meanshapes; supp. masks (PointRend); supp. pretrain"}
+  aerocar_n2_scratch: {dataset: p3d, classes: [aeroplane, car], meanshapes: 2, pretrained: false,
+                  description: "supp. pretrain table, no ImageNet pre-training"}
+  auto4_n1:      {dataset: p3d, classes: [bicycle, bus, car, motorbike], meanshapes: 1,
+                  description: "Table 4, 4 automotive classes, 1 meanshape"}
+  auto4_n4:      {dataset: p3d, classes: [bicycle, bus, car, motorbike], meanshapes: 4,
+                  description: "Table 4 and Table 5 (3->4); supp. masks (PointRend); supp. pretrain"}
+  auto4_n4_l3:   {dataset: p3d, classes: [bicycle, bus, car, motorbike], meanshapes: 4,
+                  subdivision: [3, 3], description: "Table 5, fixed level 3"}
+  auto4_n4_l4:   {dataset: p3d, classes: [bicycle, bus, car, motorbike], meanshapes: 4,
+                  subdivision: [4, 4], description: "Table 5, fixed level 4"}
+  auto4_n4_maskrcnn: {dataset: p3d, classes: [bicycle, bus, car, motorbike], meanshapes: 4,
+                  masks: maskrcnn, description: "supp. masks table (Mask R-CNN)"}
+  auto4_n4_scratch: {dataset: p3d, classes: [bicycle, bus, car, motorbike], meanshapes: 4,
+                  pretrained: false, description: "supp. pretrain table, no ImageNet pre-training"}
+  all12_n1:      {dataset: p3d, classes: [aeroplane, bicycle, boat, bottle, bus, car, chair,
+                  diningtable, motorbike, sofa, train, tvmonitor], meanshapes: 1,
+                  description: "Table 4, 12 classes, 1 meanshape"}
+  all12_n12:     {dataset: p3d, classes: [aeroplane, bicycle, boat, bottle, bus, car, chair,
+                  diningtable, motorbike, sofa, train, tvmonitor], meanshapes: 12,
+                  description: "Table 4, 12 classes, 12 meanshapes"}
+  cub_n1:        {dataset: cub, classes: [bird], meanshapes: 1, masks: gt,
+                  description: "Table 3 (1 meanshape); supp. CUB meanshape counts"}
+  cub_n10:       {dataset: cub, classes: [bird], meanshapes: 10, masks: gt,
+                  description: "supp. CUB meanshape counts"}
+  cub_n14:       {dataset: cub, classes: [bird], meanshapes: 14, masks: gt,
+                  description: "Table 3 (14 meanshapes); supp. CUB counts; supp. CUB pretrain"}
+  cub_n14_scratch: {dataset: cub, classes: [bird], meanshapes: 14, masks: gt, pretrained: false,
+                  description: "supp. CUB pretrain table, no ImageNet pre-training"}
+  cub_n18:       {dataset: cub, classes: [bird], meanshapes: 18, masks: gt,
+                  description: "supp. CUB meanshape counts"}
+
+# The settings `dvc repro` trains. Without ImageNet weights (model.imagenet_weights: null) a
+# `pretrained: true` setting trains from scratch, so the *_scratch twins would repeat it exactly;
+# they are left out here and the tables say so. Add them back when you give the weights.
+run_settings: [aeroplane_n8, car_n10, aerocar_n2_maskrcnn, aerocar_n1, aerocar_n2, auto4_n1,
+               auto4_n4, auto4_n4_l3, auto4_n4_l4, auto4_n4_maskrcnn, all12_n1, all12_n12,
+               cub_n1, cub_n10, cub_n14, cub_n18]

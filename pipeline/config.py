@@ -1,0 +1,389 @@
+"""Typed, frozen views over ``params.yaml`` (the only settings source).
+
+``load_params(path, profile=None)`` reads the YAML with ``safe_load``, applies the
+chosen profile's dotted overrides (``profiles.<name>``), then builds the
+dataclasses below; unknown keys and wrong types raise :class:`ParamsError`
+naming the key path, e.g. ``params.yaml: train.epochs: expected int, got str``.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import hashlib
+import json
+import types
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal, Optional
+
+import yaml
+
+PROFILES = ("tiny", "cpu", "paper")
+DATASETS = ("p3d", "cub")
+MASK_SOURCES = ("pointrend", "maskrcnn", "gt")
+
+
+class ParamsError(ValueError):
+    """A params file that does not match the schema; the message names the key."""
+
+
+@dataclass(frozen=True)
+class SynthParams:
+    """The synthetic benchmark (``pipeline/data/synth.py``)."""
+
+    seed: int = 0
+    image_height: int = 192  # source scene images, before cropping
+    image_width: int = 256
+    p3d_per_subtype: int = 20  # instances per Pascal-like CAD sub-type and split "train"
+    cub_per_shape_type: int = 60  # bird instances per has_shape type, split "train"
+    val_fraction: float = 0.1
+    test_fraction: float = 0.2
+    coarse_mask_resolution: int = 28  # the Mask R-CNN-like mask head resolution
+    coarse_boundary_noise: float = 1.5  # pixels of boundary jitter in coarse masks
+
+
+@dataclass(frozen=True)
+class RealDataParams:
+    """Local roots of the real datasets (all null on the synthetic default)."""
+
+    cub_images: Optional[str] = None  # .../CUB_200_2011
+    cub_annotations: Optional[str] = None  # .../UCMR_CUB_data/cub
+    pascal_root: Optional[str] = None  # .../PASCAL3D+_release1.1
+    pascal_masks: Optional[str] = None  # folder of segmenter outputs per source
+    maskrcnn_weights: Optional[str] = None  # torchvision Mask R-CNN state dict
+
+
+@dataclass(frozen=True)
+class DataParams:
+    """Which data feed the pipeline and how bad records are handled."""
+
+    source: Literal["synthetic", "real"] = "synthetic"
+    on_bad_record: Literal["error", "skip"] = "error"
+    synth: SynthParams = field(default_factory=SynthParams)
+    real: RealDataParams = field(default_factory=RealDataParams)
+
+
+@dataclass(frozen=True)
+class PreprocessParams:
+    """Square crops written once as packed arrays."""
+
+    image_size: int = 64
+    pad_factor: float = 0.05  # MCMR perturb_bbox pf (train/val); test uses 0
+    jitter_factor: float = 0.05  # applied at train time by the loader
+    flip_probability: float = 0.5
+
+
+@dataclass(frozen=True)
+class ModelParams:
+    """Architecture (supplementary architecture table)."""
+
+    nz_feat: int = 256
+    ico_level: int = 3  # 162 verts / 320 faces
+    texture_size: int = 0  # 0 = the input image size
+    deform_hidden: int = 512
+    deform_dropout: float = 0.2
+    pose_dropout: float = 0.5
+    imagenet_weights: Optional[str] = None  # torchvision resnet18 state dict, local file
+
+
+@dataclass(frozen=True)
+class LossWeights:
+    """lambda_1 .. lambda_9 of the supplementary loss-weights table."""
+
+    mask: float
+    smooth_shape: float
+    smooth_deform: float
+    deform: float
+    pose: float
+    pose_reg: float
+    color: float
+    style: float
+    percept: float
+
+
+@dataclass(frozen=True)
+class LossParams:
+    """Loss weights per dataset plus the perceptual backbone."""
+
+    p3d: LossWeights
+    cub: LossWeights
+    vgg_weights: Optional[str] = None  # lpips VGG16 backbone, local file; null = term off
+    flip_predictions: bool = True  # the official symmetry trick
+
+
+@dataclass(frozen=True)
+class TrainParams:
+    """Optimisation schedule; the profile scales epochs and data."""
+
+    epochs: int = 10
+    batch_size: int = 16
+    lr: float = 1.0e-4
+    lr_after_subdivision: float = 1.0e-5
+    subdivide_at: float = 0.7  # fraction of epochs (paper: 350 / 500)
+    seed: int = 1234
+    deterministic: bool = True
+    num_workers: int = 0
+    log_every_epochs: int = 1
+    artifacts_every_epochs: int = 5
+    amp_bf16: bool = False
+    max_steps_per_epoch: int = 0  # 0 = the whole split
+
+
+@dataclass(frozen=True)
+class EvalParams:
+    """Evaluation protocol choices."""
+
+    mask_threshold: float = 0.5
+    voxel_resolution: int = 32
+    global_alignment: bool = False
+    inception_weights: Optional[str] = None  # torchvision inception_v3 state dict
+    latency_repeats: int = 20
+    qualitative_count: int = 6
+
+
+@dataclass(frozen=True)
+class Setting:
+    """One training setting = one row (or several) of the paper's tables."""
+
+    dataset: Literal["p3d", "cub"]
+    classes: tuple[str, ...]
+    meanshapes: int
+    subdivision: tuple[int, ...] = (3, 4)  # start and end level; (3, 3) = fixed
+    masks: Literal["pointrend", "maskrcnn", "gt"] = "pointrend"
+    pretrained: bool = True
+    description: str = ""
+
+
+@dataclass(frozen=True)
+class Params:
+    """Everything in ``params.yaml`` after the profile is applied."""
+
+    profile: Literal["tiny", "cpu", "paper"]
+    data: DataParams
+    preprocess: PreprocessParams
+    model: ModelParams
+    loss: LossParams
+    train: TrainParams
+    eval: EvalParams
+    settings: dict[str, Setting]
+    run_settings: tuple[str, ...]
+    profiles: dict[str, dict[str, Any]] = field(default_factory=dict)
+
+    def setting(self, name: str) -> Setting:
+        """The named setting, or a ``KeyError`` listing the known names."""
+        if name not in self.settings:
+            raise KeyError(f"unknown setting {name!r}; known: {sorted(self.settings)}")
+        return self.settings[name]
+
+    def loss_weights(self, dataset: str) -> LossWeights:
+        """Loss weights of a dataset family (``p3d`` or ``cub``)."""
+        return getattr(self.loss, dataset)
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain nested dict (tuples as lists), for checkpoints and MLflow."""
+        return _plain(dataclasses.asdict(self))
+
+    def flat(self) -> dict[str, Any]:
+        """Dotted-key view, e.g. ``{"train.lr": 1e-4}``, without the settings table."""
+        d = self.to_dict()
+        d.pop("settings")
+        d.pop("profiles")
+        return _flatten(d)
+
+    def digest(self) -> str:
+        """Short hash of the resolved params (tags runs and checkpoints)."""
+        blob = json.dumps(self.to_dict(), sort_keys=True, default=str).encode()
+        return hashlib.sha256(blob).hexdigest()[:12]
+
+
+def _plain(x: Any) -> Any:
+    if isinstance(x, dict):
+        return {k: _plain(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_plain(v) for v in x]
+    return x
+
+
+def _flatten(d: dict, prefix: str = "") -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for k, v in d.items():
+        key = f"{prefix}{k}"
+        if isinstance(v, dict):
+            out.update(_flatten(v, key + "."))
+        else:
+            out[key] = v
+    return out
+
+
+def _type_name(tp: Any) -> str:
+    return getattr(tp, "__name__", str(tp))
+
+
+def _convert(value: Any, tp: Any, path: str, src: str) -> Any:
+    """Check ``value`` against annotation ``tp``; return the typed value."""
+    origin = typing.get_origin(tp)
+    args = typing.get_args(tp)
+    if origin in (typing.Union, types.UnionType):
+        if value is None and type(None) in args:
+            return None
+        inner = [a for a in args if a is not type(None)]
+        return _convert(value, inner[0], path, src)
+    if origin is Literal:
+        if value not in args:
+            raise ParamsError(f"{src}: {path}: expected one of {list(args)}, got {value!r}")
+        return value
+    if dataclasses.is_dataclass(tp):
+        if not isinstance(value, dict):
+            raise ParamsError(f"{src}: {path}: expected a mapping, got {type(value).__name__}")
+        return _build(tp, value, path, src)
+    if origin is tuple:
+        if not isinstance(value, (list, tuple)):
+            raise ParamsError(f"{src}: {path}: expected a list, got {type(value).__name__}")
+        return tuple(_convert(v, args[0], f"{path}[{i}]", src) for i, v in enumerate(value))
+    if origin is dict:
+        if not isinstance(value, dict):
+            raise ParamsError(f"{src}: {path}: expected a mapping, got {type(value).__name__}")
+        return {k: _convert(v, args[1], f"{path}.{k}", src) for k, v in value.items()}
+    if tp is Any:
+        return value
+    if tp is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ParamsError(f"{src}: {path}: expected float, got {type(value).__name__}")
+        return float(value)
+    if tp is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ParamsError(f"{src}: {path}: expected int, got {type(value).__name__}")
+        return value
+    if tp is bool:
+        if not isinstance(value, bool):
+            raise ParamsError(f"{src}: {path}: expected bool, got {type(value).__name__}")
+        return value
+    if tp is str:
+        if not isinstance(value, str):
+            raise ParamsError(f"{src}: {path}: expected str, got {type(value).__name__}")
+        return value
+    raise ParamsError(f"{src}: {path}: unsupported type {_type_name(tp)}")
+
+
+def _build(cls: type, raw: dict, path: str, src: str) -> Any:
+    hints = typing.get_type_hints(cls)
+    names = {f.name for f in dataclasses.fields(cls)}
+    for key in raw:
+        if key not in names:
+            where = f"{path}.{key}" if path else key
+            raise ParamsError(f"{src}: {where}: unknown key (allowed: {sorted(names)})")
+    kwargs = {}
+    for f in dataclasses.fields(cls):
+        where = f"{path}.{f.name}" if path else f.name
+        if f.name in raw:
+            kwargs[f.name] = _convert(raw[f.name], hints[f.name], where, src)
+        elif f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:
+            raise ParamsError(f"{src}: {where}: missing required key")
+    return cls(**kwargs)
+
+
+def apply_overrides(raw: dict, overrides: dict[str, Any], src: str, profile: str) -> dict:
+    """Apply dotted ``{"train.epochs": 3}`` overrides to a nested dict (a copy)."""
+    out = copy.deepcopy(raw)
+    for dotted, value in overrides.items():
+        node = out
+        parts = dotted.split(".")
+        for part in parts[:-1]:
+            if not isinstance(node.get(part), dict):
+                raise ParamsError(f"{src}: profiles.{profile}.{dotted}: no such section {part!r}")
+            node = node[part]
+        if parts[-1] not in node and not (len(parts) > 1 and parts[0] == "settings"):
+            # unknown leaf keys are reported by the schema check below, with this path
+            pass
+        node[parts[-1]] = value
+    return out
+
+
+def load_params(path: str | Path = "params.yaml", profile: str | None = None) -> Params:
+    """Read, profile-resolve and type-check a params file.
+
+    Args:
+        path: the YAML file.
+        profile: ``tiny``, ``cpu`` or ``paper``; default: the file's ``profile`` key.
+
+    Returns:
+        The frozen :class:`Params`.
+
+    Raises:
+        ParamsError: unknown key, wrong type or missing key, naming its path.
+    """
+    src = str(path)
+    try:
+        text = Path(path).read_text()
+    except OSError as e:
+        raise ParamsError(f"{src}: cannot read: {e.strerror}") from None
+    try:
+        raw = yaml.safe_load(text) or {}
+    except yaml.YAMLError as e:
+        raise ParamsError(f"{src}: invalid YAML: {e}") from None
+    if not isinstance(raw, dict):
+        raise ParamsError(f"{src}: top level must be a mapping")
+    return params_from_dict(raw, profile=profile, src=src)
+
+
+def params_from_dict(raw: dict, profile: str | None = None, src: str = "params") -> Params:
+    """Like :func:`load_params`, from an already-parsed mapping."""
+    profiles = raw.get("profiles", {}) or {}
+    if not isinstance(profiles, dict):
+        raise ParamsError(f"{src}: profiles: expected a mapping")
+    name = profile or raw.get("profile", "cpu")
+    if name not in PROFILES:
+        raise ParamsError(f"{src}: profile: expected one of {list(PROFILES)}, got {name!r}")
+    for pname, overrides in profiles.items():
+        if pname not in PROFILES:
+            raise ParamsError(f"{src}: profiles.{pname}: unknown profile")
+        if not isinstance(overrides, dict):
+            raise ParamsError(f"{src}: profiles.{pname}: expected a mapping of dotted keys")
+        for dotted in overrides:
+            if not isinstance(dotted, str) or dotted.split(".")[0] not in _SECTIONS:
+                raise ParamsError(f"{src}: profiles.{pname}.{dotted}: unknown section")
+        # every profile must type-check, not only the selected one
+        trial = apply_overrides(raw, overrides, src, pname)
+        trial["profile"] = pname
+        _check_settings_and_build(trial, f"{src} (profile {pname})")
+    resolved = apply_overrides(raw, profiles.get(name, {}) or {}, src, name)
+    resolved["profile"] = name
+    return _check_settings_and_build(resolved, src)
+
+
+_SECTIONS = ("data", "preprocess", "model", "loss", "train", "eval")
+
+
+def _check_settings_and_build(raw: dict, src: str) -> Params:
+    params = _build(Params, raw, "", src)
+    for name, s in params.settings.items():
+        if s.meanshapes < 1:
+            raise ParamsError(f"{src}: settings.{name}.meanshapes: must be >= 1")
+        if len(s.subdivision) != 2 or not (3 <= s.subdivision[0] <= s.subdivision[1] <= 5):
+            raise ParamsError(
+                f"{src}: settings.{name}.subdivision: expected [start, end] levels, 3 <= start <= end"
+            )
+        if not s.classes:
+            raise ParamsError(f"{src}: settings.{name}.classes: empty")
+    for i, name in enumerate(params.run_settings):
+        if name not in params.settings:
+            raise ParamsError(f"{src}: run_settings[{i}]: unknown setting {name!r}")
+    return params
+
+
+def dataclass_keys(cls: type = Params, prefix: str = "") -> set[str]:
+    """All dotted keys the schema accepts (for checking dvc.yaml ``params:`` lists)."""
+    keys: set[str] = set()
+    hints = typing.get_type_hints(cls)
+    for f in dataclasses.fields(cls):
+        key = f"{prefix}{f.name}"
+        keys.add(key)
+        tp = hints[f.name]
+        inner = [a for a in typing.get_args(tp) if dataclasses.is_dataclass(a)]
+        if dataclasses.is_dataclass(tp):
+            keys |= dataclass_keys(tp, key + ".")
+        elif inner:
+            keys |= dataclass_keys(inner[0], key + ".")
+    return keys

@@ -1,0 +1,1 @@
+"""Data: synthetic benchmark, real-data importers, mask import, preprocessing, loader."""

@@ -1,0 +1,132 @@
+"""The weak-perspective camera and the pixel grid: the one place that defines them.
+
+Camera ``pi = (s, t, q)``: ``p = s * (R(q) v)[:2] + t`` in normalised image
+coordinates [-1, 1] (+x right, +y down), depth ``z = (R(q) v)[2]`` (camera looks
+along +z, smaller z is nearer). The centre of pixel (row i, column j) of an
+H x W image is ``x = (2j + 1)/W - 1``, ``y = (2i + 1)/H - 1``; continuous pixel
+coordinate ``u`` (0 at the left edge of column 0) maps to ``x = 2u/W - 1``.
+"""
+
+from __future__ import annotations
+
+import torch
+
+from pipeline.geometry.checks import check_shape
+from pipeline.geometry.quaternion import quaternion_to_matrix
+
+
+def project(verts: torch.Tensor, s: torch.Tensor, t: torch.Tensor, q: torch.Tensor) -> torch.Tensor:
+    """Weak-perspective projection of canonical-frame vertices.
+
+    Args:
+        verts: (N, V, 3) float, vertices in the canonical object frame.
+        s: (N, 1) float, scale.
+        t: (N, 2) float, translation in normalised image coordinates.
+        q: (N, 4) float, rotation quaternion (w, x, y, z); normalised here.
+
+    Returns:
+        (N, V, 3) float: x, y in normalised image coordinates, z the depth.
+    """
+    check_shape(verts, "N V 3", "verts")
+    n = verts.shape[0]
+    check_shape(s, f"{n} 1", "s")
+    check_shape(t, f"{n} 2", "t")
+    check_shape(q, f"{n} 4", "q")
+    R = quaternion_to_matrix(q)  # (N, 3, 3)
+    cam = verts @ R.transpose(1, 2)  # (N, V, 3)
+    xy = s[:, None, :] * cam[..., :2] + t[:, None, :]
+    return torch.cat([xy, cam[..., 2:]], dim=-1)
+
+
+def flip_camera(s: torch.Tensor, t: torch.Tensor, q: torch.Tensor):
+    """Camera that renders the horizontally flipped image of an x-symmetric shape.
+
+    Mirroring the image is ``x -> -x``; with ``D = diag(-1, 1, 1)`` the new
+    rotation is ``D R D``, i.e. (w, x, y, z) -> (w, x, -y, -z), and ``t_x -> -t_x``.
+    With our pixel centres this is exact (no one-pixel offset).
+
+    Args:
+        s: (N, 1) float.
+        t: (N, 2) float.
+        q: (N, 4) float.
+
+    Returns:
+        (s, t, q) of the flipped camera, same shapes.
+    """
+    check_shape(s, "N 1", "s")
+    check_shape(t, "N 2", "t")
+    check_shape(q, "N 4", "q")
+    return s, t * t.new_tensor([-1.0, 1.0]), q * q.new_tensor([1.0, 1.0, -1.0, -1.0])
+
+
+def pixel_centers(height: int, width: int, device=None, dtype=torch.float32) -> torch.Tensor:
+    """Normalised coordinates of every pixel centre.
+
+    Args:
+        height: H.
+        width: W.
+
+    Returns:
+        (H, W, 2) float, ``[i, j] = (x_j, y_i)``.
+    """
+    xs = (2 * torch.arange(width, device=device, dtype=dtype) + 1) / width - 1
+    ys = (2 * torch.arange(height, device=device, dtype=dtype) + 1) / height - 1
+    yy, xx = torch.meshgrid(ys, xs, indexing="ij")
+    return torch.stack([xx, yy], dim=-1)
+
+
+def pixel_to_ndc(u: torch.Tensor, size: int) -> torch.Tensor:
+    """Continuous pixel coordinate (0 = left/top edge) to normalised [-1, 1].
+
+    Args:
+        u: (*) float pixel coordinates.
+        size: W for x, H for y.
+
+    Returns:
+        (*) float.
+    """
+    return 2.0 * u / size - 1.0
+
+
+def ndc_to_pixel(x: torch.Tensor, size: int) -> torch.Tensor:
+    """Inverse of :func:`pixel_to_ndc`.
+
+    Args:
+        x: (*) float normalised coordinates.
+        size: W for x, H for y.
+
+    Returns:
+        (*) float continuous pixel coordinates.
+    """
+    return (x + 1.0) * size / 2.0
+
+
+def crop_camera(
+    s: torch.Tensor, t: torch.Tensor, box: torch.Tensor, image_width: int, image_height: int
+):
+    """Express a full-image camera in the frame of a square crop.
+
+    Cameras of a source image are normalised by the source size per axis
+    (``x = 2u/W - 1``), so a non-square image has a different unit per axis;
+    this takes the full-image camera to be defined in pixel units with
+    ``u = s_px * (R v)_x + u_t``. Here ``s`` and ``t`` are pixel-unit values:
+    ``s_px`` (N, 1) and ``t_px`` (N, 2) in continuous pixel coordinates.
+
+    Args:
+        s: (N, 1) float, scale in source pixels per canonical unit.
+        t: (N, 2) float, translation in source pixels (continuous coordinates).
+        box: (N, 4) float, crop box (x0, y0, x1, y1) in source pixels, square.
+        image_width: unused, kept for symmetry with callers (the crop may leave
+            the image; padding does not change the camera).
+        image_height: unused, see ``image_width``.
+
+    Returns:
+        (s, t) normalised to the crop: the camera of the crop image in [-1, 1].
+    """
+    check_shape(s, "N 1", "s")
+    check_shape(t, "N 2", "t")
+    check_shape(box, "N 4", "box")
+    side = (box[:, 2] - box[:, 0]).clamp_min(1e-6)[:, None]  # (N, 1)
+    s_crop = 2.0 * s / side
+    t_crop = 2.0 * (t - box[:, :2]) / side - 1.0
+    return s_crop, t_crop

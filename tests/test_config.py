@@ -1,0 +1,96 @@
+"""params.yaml round trip and rejection of bad keys / types with the key path named."""
+
+from pathlib import Path
+
+import pytest
+import yaml
+
+from pipeline.config import (
+    DATASETS,
+    ParamsError,
+    Params,
+    load_params,
+    params_from_dict,
+)
+
+ROOT = Path(__file__).resolve().parents[1]
+RAW = yaml.safe_load((ROOT / "params.yaml").read_text())
+
+
+def test_repo_params_load_every_profile():
+    for profile in ("tiny", "cpu", "paper"):
+        p = load_params(ROOT / "params.yaml", profile)
+        assert isinstance(p, Params)
+        assert p.profile == profile
+    assert load_params(ROOT / "params.yaml", "paper").preprocess.image_size == 256
+    assert load_params(ROOT / "params.yaml", "tiny").train.max_steps_per_epoch == 1
+
+
+def test_round_trip_through_dict():
+    p = load_params(ROOT / "params.yaml")
+    d = p.to_dict()
+    d.pop("profile")
+    q = params_from_dict({**d, "profile": p.profile})
+    assert q == p
+    assert q.digest() == p.digest()
+
+
+def test_settings_cover_the_paper_tables():
+    p = load_params(ROOT / "params.yaml")
+    s = p.settings
+    assert s["aeroplane_n8"].meanshapes == 8 and s["car_n10"].meanshapes == 10
+    assert s["auto4_n4_l3"].subdivision == (3, 3) and s["auto4_n4"].subdivision == (3, 4)
+    assert {s[f"cub_n{n}"].meanshapes for n in (1, 10, 14, 18)} == {1, 10, 14, 18}
+    assert s["aerocar_n2_maskrcnn"].masks == "maskrcnn"
+    assert not s["auto4_n4_scratch"].pretrained
+    assert all(v.dataset in DATASETS for v in s.values())
+    # paper's supplementary loss weights
+    assert p.loss.p3d.mask == 100.0 and p.loss.p3d.pose_reg == 2.0
+    assert p.loss.cub.percept == 3.2 and p.loss.cub.style == 0.02
+
+
+def _with(path, value):
+    raw = yaml.safe_load(yaml.safe_dump(RAW))
+    node = raw
+    keys = path.split(".")
+    for k in keys[:-1]:
+        node = node[k]
+    node[keys[-1]] = value
+    return raw
+
+
+@pytest.mark.parametrize(
+    "path, value, message",
+    [
+        ("train.epochz", 3, r"train\.epochz: unknown key"),
+        ("train.epochs", "ten", r"train\.epochs: expected int, got str"),
+        ("train.lr", True, r"train\.lr: expected float, got bool"),
+        ("data.source", "imagenet", r"data\.source: expected one of"),
+        ("settings.cub_n1.meanshapes", 0, r"settings\.cub_n1\.meanshapes: must be >= 1"),
+        ("settings.cub_n1.colour", 1, r"settings\.cub_n1\.colour: unknown key"),
+        ("profile", "gpu", r"profile: expected one of"),
+        ("run_settings", ["nope"], r"run_settings\[0\]: unknown setting 'nope'"),
+        ("loss.p3d.mask", None, r"loss\.p3d\.mask: expected float, got NoneType"),
+    ],
+)
+def test_bad_params_name_the_key(path, value, message):
+    with pytest.raises(ParamsError, match=message):
+        params_from_dict(_with(path, value), src="params.yaml")
+
+
+def test_bad_profile_override_is_named():
+    raw = _with("profiles.tiny", {"train.epochs": "x"})
+    with pytest.raises(ParamsError, match=r"profile tiny.*train\.epochs: expected int"):
+        params_from_dict(raw)
+    raw = _with("profiles.tiny", {"bogus.x": 1})
+    with pytest.raises(ParamsError, match=r"profiles\.tiny\.bogus\.x: unknown section"):
+        params_from_dict(raw)
+
+
+def test_missing_file_and_bad_yaml(tmp_path):
+    with pytest.raises(ParamsError, match="cannot read"):
+        load_params(tmp_path / "none.yaml")
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("train: [1, 2\n")
+    with pytest.raises(ParamsError, match="invalid YAML"):
+        load_params(bad)
