@@ -95,6 +95,9 @@ eval:
   qualitative_count: 6
 
 # One entry per training setting of the paper's tables; a setting shared by tables is one entry.
+# `dvc repro` runs train@<name> and evaluate@<name> for each. Without ImageNet weights
+# (model.imagenet_weights: null) a `pretrained: true` setting trains from scratch, so a
+# `*_scratch` twin would repeat it exactly: its stage then records that and trains nothing.
 settings:
   aeroplane_n8:  {dataset: p3d, classes: [aeroplane], meanshapes: 8, masks: maskrcnn,
                   description: "Table 2 indep., aeroplane, N = 8 CAD sub-types"}
@@ -136,10 +139,3 @@ settings:
                   description: "supp. CUB pretrain table, no ImageNet pre-training"}
   cub_n18:       {dataset: cub, classes: [bird], meanshapes: 18, masks: gt,
                   description: "supp. CUB meanshape counts"}
-
-# The settings `dvc repro` trains. Without ImageNet weights (model.imagenet_weights: null) a
-# `pretrained: true` setting trains from scratch, so the *_scratch twins would repeat it exactly;
-# they are left out here and the tables say so. Add them back when you give the weights.
-run_settings: [aeroplane_n8, car_n10, aerocar_n2_maskrcnn, aerocar_n1, aerocar_n2, auto4_n1,
-               auto4_n4, auto4_n4_l3, auto4_n4_l4, auto4_n4_maskrcnn, all12_n1, all12_n12,
-               cub_n1, cub_n10, cub_n14, cub_n18]

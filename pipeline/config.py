@@ -168,7 +168,6 @@ class Params:
     train: TrainParams
     eval: EvalParams
     settings: dict[str, Setting]
-    run_settings: tuple[str, ...]
     profiles: dict[str, dict[str, Any]] = field(default_factory=dict)
 
     def setting(self, name: str) -> Setting:
@@ -367,9 +366,6 @@ def _check_settings_and_build(raw: dict, src: str) -> Params:
             )
         if not s.classes:
             raise ParamsError(f"{src}: settings.{name}.classes: empty")
-    for i, name in enumerate(params.run_settings):
-        if name not in params.settings:
-            raise ParamsError(f"{src}: run_settings[{i}]: unknown setting {name!r}")
     return params
 
 

@@ -283,8 +283,6 @@ def _metric(m: dict, key: str, per_class: Optional[str] = None) -> Cell:
 def _not_run_reason(setting: str, params: Params, metrics: dict[str, dict]) -> str:
     if setting not in params.settings:
         return "setting missing from params.yaml"
-    if setting not in params.run_settings:
-        return "not in run_settings"
     return "metrics missing (stage not run)"
 
 

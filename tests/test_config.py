@@ -69,7 +69,6 @@ def _with(path, value):
         ("settings.cub_n1.meanshapes", 0, r"settings\.cub_n1\.meanshapes: must be >= 1"),
         ("settings.cub_n1.colour", 1, r"settings\.cub_n1\.colour: unknown key"),
         ("profile", "gpu", r"profile: expected one of"),
-        ("run_settings", ["nope"], r"run_settings\[0\]: unknown setting 'nope'"),
         ("loss.p3d.mask", None, r"loss\.p3d\.mask: expected float, got NoneType"),
     ],
 )

@@ -59,7 +59,9 @@ def _as_verts_faces(verts, faces, batched_ok: bool = True):
     return verts, faces
 
 
-def _to_cell_coords(verts: torch.Tensor, resolution: int, bounds: float) -> torch.Tensor:
+def _to_cell_coords(
+    verts: torch.Tensor, resolution: int, bounds: float
+) -> torch.Tensor:
     return resolution * (verts.to(torch.float64) + bounds) / (2.0 * bounds)
 
 
@@ -69,11 +71,14 @@ def voxel_centers(resolution: int = 32, bounds: float = 0.5, dtype=torch.float64
     Args:
         resolution: R, cells per axis.
         bounds: the grid spans ``[-bounds, bounds]^3``.
+        dtype: of the result.
 
     Returns:
         (R, R, R, 3) float, ``[ix, iy, iz] = (x, y, z)`` of the cell centre.
     """
-    c = -bounds + (torch.arange(resolution, dtype=dtype) + 0.5) * (2.0 * bounds / resolution)
+    c = -bounds + (torch.arange(resolution, dtype=dtype) + 0.5) * (
+        2.0 * bounds / resolution
+    )
     gx, gy, gz = torch.meshgrid(c, c, c, indexing="ij")
     return torch.stack([gx, gy, gz], dim=-1)
 
@@ -86,37 +91,71 @@ def _barycentric_grid(n: int) -> torch.Tensor:
     return torch.stack([i, j, n - i - j], dim=-1).to(torch.float64) / n  # (K, 3)
 
 
-def _surface_samples(tri: torch.Tensor, max_edge: float):
-    """Points on triangles (in cell units) spaced at most ``max_edge`` apart.
-
-    Each triangle gets the vertex set of its uniform n-fold subdivision with
-    ``n = 2^ceil(log2(longest_edge / max_edge))``; rounding n to powers of two keeps
-    the number of size buckets (and Python iterations) logarithmic.
-
-    Args:
-        tri: (T, 3, 3) float64, triangle corners in cell coordinates.
-        max_edge: longest allowed sub-triangle edge, in cells.
-
-    Returns:
-        samples (P, 3) float64 and owner (P,) long, the triangle row of each sample.
-    """
+def _subdivision_counts(tri: torch.Tensor, max_edge: float) -> torch.Tensor:
+    """(T,) long, the n of the n-fold subdivision that takes all edges to max_edge."""
     edges = tri[:, [1, 2, 0]] - tri  # (T, 3, 3)
     longest = edges.norm(dim=-1).amax(dim=-1)  # (T,)
-    ratio = (longest / max_edge).clamp_min(1.0)
-    level = torch.ceil(torch.log2(ratio) - 1e-9).clamp_min(0).long()  # (T,)
-    out_pts, out_owner = [], []
-    for lev in torch.unique(level).tolist():
-        rows = torch.nonzero(level == lev).squeeze(1)
-        bary = _barycentric_grid(1 << lev)  # (K, 3)
+    n = torch.ceil(longest / max_edge - 1e-9).clamp_min(1).long()
+    # Above 8, round up to a power of two: bounds the number of size buckets (Python
+    # iterations) for CAD models with very uneven triangles, at most 2x the samples.
+    big = n > 8
+    n[big] = 2 ** torch.ceil(torch.log2(n[big].double())).long()
+    return n
+
+
+def _surface_samples(tri: torch.Tensor, max_edge: float):
+    """Points on triangles (in cell units), spaced at most ``max_edge`` apart.
+
+    Each triangle gets the vertex set of its uniform n-fold subdivision, n set by its
+    longest edge. Triangles are batched by n (one Python iteration per distinct n,
+    a handful for meshes of even size) and in chunks that bound memory.
+
+    Args:
+        tri: (T, 3, 3) float, triangle corners in cell coordinates.
+        max_edge: longest allowed sub-triangle edge, in cells.
+
+    Yields:
+        (rows (t,) long, samples (t, K, 3) float): the triangle rows of one batch and
+        their K samples each.
+    """
+    counts = _subdivision_counts(tri, max_edge)
+    for n in torch.unique(counts).tolist():
+        rows = torch.nonzero(counts == n).squeeze(1)
+        bary = _barycentric_grid(n).to(tri.dtype)  # (K, 3)
         per_chunk = max(1, _MAX_SAMPLES_PER_CHUNK // bary.shape[0])
         for start in range(0, rows.numel(), per_chunk):
             r = rows[start : start + per_chunk]
-            pts = torch.einsum("kj,tjd->tkd", bary, tri[r])  # (t, K, 3)
-            out_pts.append(pts.reshape(-1, 3))
-            out_owner.append(r.repeat_interleave(bary.shape[0]))
-    if not out_pts:
-        return tri.new_zeros(0, 3), torch.zeros(0, dtype=torch.long)
-    return torch.cat(out_pts), torch.cat(out_owner)
+            yield r, torch.einsum("kj,tjd->tkd", bary, tri[r])  # (t, K, 3)
+
+
+def fill_holes(occ: torch.Tensor) -> torch.Tensor:
+    """Fill enclosed cavities, as MATLAB ``imfill(V, 'holes')`` on 3D volumes.
+
+    Background cells not 6-connected to the grid border become occupied (the same as
+    :func:`scipy.ndimage.binary_fill_holes` with its default structure, but one
+    labelling pass for the whole batch).
+
+    Args:
+        occ: (N, R, R, R) or (R, R, R) bool.
+
+    Returns:
+        same shape, bool.
+    """
+    single = occ.dim() == 3
+    occ_np = (occ[None] if single else occ).cpu().numpy()
+    structure = np.zeros((3, 3, 3, 3), dtype=bool)  # no connectivity across the batch
+    structure[1] = ndimage.generate_binary_structure(3, 1)
+    labels, n_labels = ndimage.label(~occ_np, structure=structure)
+    border = np.zeros(labels.shape, dtype=bool)
+    border[:, [0, -1]] = True
+    border[:, :, [0, -1]] = True
+    border[:, :, :, [0, -1]] = True
+    outside = np.zeros(n_labels + 1, dtype=bool)  # label 0: occupied cells
+    outside[labels[border]] = True
+    outside[0] = False
+    filled = ~outside[labels]
+    out = torch.from_numpy(filled)
+    return out[0] if single else out
 
 
 def voxelize_surface_fill(
@@ -125,12 +164,12 @@ def voxelize_surface_fill(
     """Surface voxelisation plus hole filling, as DRC's ``polygon2voxel`` + ``imfill``.
 
     Triangles are sampled on a barycentric grid fine enough that sub-triangle edges are
-    below ``max_edge`` cells (DRC splits recursively while the squared edge length
+    at most ``max_edge`` cells (DRC splits recursively while the squared edge length
     exceeds 0.5, i.e. down to edges of at most 0.71 cells; the default 0.5 is a little
     denser, so it can only mark a few more cells the surface touches). Each sample
-    marks cell ``floor(u)``; samples with ``u`` outside ``[0.5, R - 0.5]`` are dropped as
-    in DRC (see the module docstring). Enclosed cavities are then filled with
-    6-connected background, as MATLAB ``imfill(V, 'holes')`` in 3D.
+    marks cell ``floor(u)``; samples with ``u`` outside ``[0.5, R - 0.5]`` are dropped
+    as in DRC (see the module docstring). Enclosed cavities are then filled
+    (:func:`fill_holes`).
 
     Args:
         verts: (V, 3) or (N, V, 3) float, vertices in the grid frame.
@@ -144,31 +183,39 @@ def voxelize_surface_fill(
     """
     verts, faces = _as_verts_faces(verts, faces)
     if not 0 < max_edge <= 0.75:
-        raise ValueError(f"max_edge: expected a value in (0, 0.75] cells, got {max_edge}")
+        raise ValueError(
+            f"max_edge: expected a value in (0, 0.75] cells, got {max_edge}"
+        )
     single = verts.dim() == 2
     vb = verts[None] if single else verts  # (N, V, 3)
-    n, R = vb.shape[0], resolution
+    n, R, F = vb.shape[0], resolution, faces.shape[0]
     occ = torch.zeros(n * R**3, dtype=torch.bool)
-    if faces.shape[0]:
-        u = _to_cell_coords(vb.detach().cpu(), R, bounds)  # (N, V, 3)
+    if F:
+        # float32 is ample here: cell coordinates are O(R), errors O(1e-5) cells.
+        u = _to_cell_coords(vb.detach().cpu(), R, bounds).float()  # (N, V, 3)
         tri = u[:, faces.cpu()].reshape(-1, 3, 3)  # (N*F, 3, 3)
-        # Triangles wholly beyond one side of the grid cannot mark anything (DRC skips them).
-        outside = (tri < 0.5).all(dim=1).any(dim=1) | (tri > R - 0.5).all(dim=1).any(dim=1)
+        # Triangles wholly beyond one side of the grid mark nothing (DRC skips them).
+        outside = (tri < 0.5).all(dim=1).any(dim=1) | (tri > R - 0.5).all(dim=1).any(
+            dim=1
+        )
         keep = torch.nonzero(~outside).squeeze(1)
-        pts, owner = _surface_samples(tri[keep], max_edge)
-        inst = keep[owner] // faces.shape[0]  # (P,)
-        valid = ((pts >= 0.5) & (pts <= R - 0.5)).all(dim=1)
-        cell = pts[valid].floor().long().clamp_(0, R - 1)  # (P', 3)
-        lin = ((inst[valid] * R + cell[:, 0]) * R + cell[:, 1]) * R + cell[:, 2]
-        occ[lin] = True
-    occ_np = occ.view(n, R, R, R).numpy()
-    filled = np.stack([ndimage.binary_fill_holes(o) for o in occ_np])
-    out = torch.from_numpy(filled)
+        base = (keep // F) * R**3  # (T,) offset of each triangle's instance grid
+        for rows, pts in _surface_samples(tri[keep], max_edge):
+            valid = ((pts >= 0.5) & (pts <= R - 0.5)).all(dim=-1)  # (t, K)
+            cell = pts.floor().to(torch.int64)  # (t, K, 3)
+            lin = (
+                base[rows, None] + (cell[..., 0] * R + cell[..., 1]) * R + cell[..., 2]
+            )
+            occ[lin[valid]] = True
+    out = fill_holes(occ.view(n, R, R, R))
     return out[0] if single else out
 
 
 def winding_number(
-    points: torch.Tensor, verts: torch.Tensor, faces: torch.Tensor, chunk_size: int = 1 << 21
+    points: torch.Tensor,
+    verts: torch.Tensor,
+    faces: torch.Tensor,
+    chunk_size: int = 1 << 16,
 ) -> torch.Tensor:
     """Generalised winding number of a triangle mesh at query points.
 
@@ -188,23 +235,34 @@ def winding_number(
     """
     check_shape(points, "P 3", "points")
     verts, faces = _as_verts_faces(verts, faces, batched_ok=False)
-    tri = verts.to(torch.float64)[faces]  # (F, 3, 3)
-    pts = points.to(device=tri.device, dtype=torch.float64)
-    out = torch.zeros(pts.shape[0], dtype=torch.float64, device=tri.device)
+    tri = verts.detach().cpu().to(torch.float64)[faces.cpu()]  # (F, 3, 3)
+    pts = points.detach().cpu().to(torch.float64)
+    out = torch.zeros(pts.shape[0], dtype=torch.float64)
     if faces.shape[0] == 0 or pts.shape[0] == 0:
         return out
+    corners = tri.unbind(dim=1)  # 3 x (F, 3)
     step = max(1, chunk_size // faces.shape[0])
+    # Written out per coordinate on (p, F) planes: ~3x faster than (p, F, 3) tensors.
     for s in range(0, pts.shape[0], step):
-        d = tri[None] - pts[s : s + step, None, None, :]  # (p, F, 3, 3)
-        a, b, c = d.unbind(dim=2)  # (p, F, 3) each
-        la, lb, lc = a.norm(dim=-1), b.norm(dim=-1), c.norm(dim=-1)
-        det = (a * torch.cross(b, c, dim=-1)).sum(-1)
+        p = pts[s : s + step]
+        (ax, ay, az), (bx, by, bz), (cx, cy, cz) = (
+            [k[:, i] - p[:, i, None] for i in range(3)] for k in corners
+        )  # each (p, F)
+        la = torch.sqrt(ax * ax + ay * ay + az * az)
+        lb = torch.sqrt(bx * bx + by * by + bz * bz)
+        lc = torch.sqrt(cx * cx + cy * cy + cz * cz)
+        det = (
+            ax * (by * cz - bz * cy)
+            + ay * (bz * cx - bx * cz)
+            + az * (bx * cy - by * cx)
+        )
         den = (
             la * lb * lc
-            + (a * b).sum(-1) * lc
-            + (b * c).sum(-1) * la
-            + (c * a).sum(-1) * lb
+            + (ax * bx + ay * by + az * bz) * lc
+            + (bx * cx + by * cy + bz * cz) * la
+            + (cx * ax + cy * ay + cz * az) * lb
         )
+        # tan(Omega / 2) = det / den, so w = sum Omega / (4 pi) = sum atan2 / (2 pi).
         out[s : s + step] = torch.atan2(det, den).sum(dim=1) / (2.0 * math.pi)
     return out
 
@@ -229,46 +287,96 @@ def is_closed(faces: torch.Tensor, num_verts: int) -> bool:
     return bool(torch.equal(fwd.sort().values, rev.sort().values))
 
 
-def _solid_one(verts, faces, resolution, bounds, exact, chunk_size):
+def _ray_winding_grid(
+    verts: torch.Tensor, faces: torch.Tensor, resolution: int, bounds: float
+):
+    """Winding numbers of all cell centres of a closed mesh by signed +z ray crossings.
+
+    For a closed mesh, ``w(p)`` is the signed number of surface crossings of any ray
+    from ``p`` (+1 where the surface normal has ``n_z > 0``). Every grid column
+    ``(ix, iy)`` is one ray line: each triangle is rasterised onto the columns its xy
+    projection covers, and its hit depth adds its orientation to every centre below.
+    Ties (columns through projected edges or vertices, common for axis-aligned
+    geometry) are broken by simulation of simplicity: the column is moved by
+    ``(eps, eps^2)``, with edge functions evaluated once per undirected edge (lower
+    vertex index first) so the triangles sharing an edge agree bit for bit.
+
+    Returns:
+        (R, R, R) long winding numbers.
+    """
     R = resolution
+    u = _to_cell_coords(verts, R, bounds)  # (V, 3) float64
+    fi = faces  # (F, 3)
+    tri = u[fi]  # (F, 3, 3)
+    ab, ac = tri[:, 1, :2] - tri[:, 0, :2], tri[:, 2, :2] - tri[:, 0, :2]
+    sigma = torch.sign(
+        ab[:, 0] * ac[:, 1] - ab[:, 1] * ac[:, 0]
+    )  # (F,) projected orientation
+    lo_xy, hi_xy = tri[..., :2].amin(dim=1), tri[..., :2].amax(dim=1)  # (F, 2)
+    c0 = torch.ceil(lo_xy - 0.5).clamp_min(0).long()  # first covered column, per axis
+    c1 = torch.floor(hi_xy - 0.5).clamp_max(R - 1).long()
+    ncol = (c1 - c0 + 1).clamp_min(0)  # (F, 2)
+    count = torch.where(sigma != 0, ncol[:, 0] * ncol[:, 1], 0)  # (F,)
+    w = torch.zeros(R * R, R + 1, dtype=torch.long)
+    total = int(count.sum())
+    if total == 0:
+        return w[:, :R].view(R, R, R)
+    # One row per (triangle, candidate column) pair.
+    t = torch.repeat_interleave(torch.arange(fi.shape[0]), count)  # (M,)
+    local = torch.arange(total) - torch.repeat_interleave(
+        count.cumsum(0) - count, count
+    )
+    ix = c0[t, 0] + local % ncol[t, 0]
+    iy = c0[t, 1] + local // ncol[t, 0]
+    px, py = ix.double() + 0.5, iy.double() + 0.5  # (M,)
+    # Directed edges a->b, b->c, c->a of each face, evaluated in canonical orientation.
+    vi = fi[:, [0, 1, 2]], fi[:, [1, 2, 0]]
+    flip = vi[0] > vi[1]  # (F, 3) directed edge runs hi->lo
+    lo_v = torch.where(flip, vi[1], vi[0])
+    hi_v = torch.where(flip, vi[0], vi[1])
+    d = u[hi_v, :2] - u[lo_v, :2]  # (F, 3, 2)
+    # Sign of the edge function at a tie, from the (eps, eps^2) perturbation.
+    tie = torch.where(d[..., 1] != 0, -torch.sign(d[..., 1]), torch.sign(d[..., 0]))
+    s_dir = torch.where(flip, -1.0, 1.0).double()  # (F, 3)
+    base = u[lo_v[t], :2]  # (M, 3, 2)
+    dt = d[t]
+    e_can = dt[..., 0] * (py[:, None] - base[..., 1]) - dt[..., 1] * (
+        px[:, None] - base[..., 0]
+    )
+    sgn = torch.where(e_can != 0, torch.sign(e_can), tie[t])  # (M, 3)
+    inside = ((sigma[t, None] * s_dir[t] * sgn) > 0).all(dim=1)  # (M,)
+    e_dir = (s_dir[t] * e_can)[inside]  # (H, 3) for edges ab, bc, ca
+    t, ix, iy = t[inside], ix[inside], iy[inside]
+    z = u[fi[t], 2]  # (H, 3) depths of a, b, c
+    # Barycentrics: weight of a is E(bc), of b is E(ca), of c is E(ab).
+    z_hit = (e_dir[:, 1] * z[:, 0] + e_dir[:, 2] * z[:, 1] + e_dir[:, 0] * z[:, 2]) / (
+        e_dir.sum(dim=1)
+    )
+    below = torch.ceil(z_hit - 0.5).clamp(0, R).long()  # centres k + 0.5 < z_hit
+    col = ix * R + iy
+    s = sigma[t].long()
+    w[:, 0].index_add_(0, col, s)
+    w.view(-1).index_add_(0, col * (R + 1) + below, -s)
+    return w.cumsum(dim=1)[:, :R].reshape(R, R, R)
+
+
+_WINDING_METHODS = ("auto", "ray", "solid_angle")
+
+
+def _solid_one(verts, faces, resolution, bounds, method, chunk_size):
+    R = resolution
+    if method == "auto":
+        method = "ray" if is_closed(faces, verts.shape[0]) else "solid_angle"
+    if method == "ray":
+        if not is_closed(faces, verts.shape[0]):
+            raise ValueError(
+                "method='ray' needs a closed mesh (every edge a->b matched by b->a); "
+                "use 'solid_angle' or 'auto'"
+            )
+        return _ray_winding_grid(verts, faces, R, bounds).abs() > 0
     centres = voxel_centers(R, bounds).reshape(-1, 3)  # (R^3, 3)
-    if exact is None:
-        exact = not is_closed(faces, verts.shape[0])
-    if exact or faces.shape[0] == 0:
-        w = winding_number(centres, verts, faces, chunk_size)
-        return (w.abs() > 0.5).reshape(R, R, R)
-    # Closed mesh: w is constant on connected regions the surface does not cross, so
-    # evaluate it on a conservative band of cells near the surface and once per
-    # connected component of the rest. A surface point is within max_edge/sqrt(3) of
-    # a sample; marking every cell within h > that of each sample covers every cell
-    # whose closed box meets the surface, so segments between 6-adjacent off-band
-    # centres never cross it.
-    max_edge = 0.5
-    h = 0.6 * max_edge
-    u = _to_cell_coords(verts.detach().cpu(), R, bounds)
-    pts, _ = _surface_samples(u[faces.cpu()], max_edge)
-    band = torch.zeros((R + 2,) * 3, dtype=torch.bool)  # padded by one cell each side
-    lo = (pts - h).floor().long().clamp_(-1, R) + 1
-    hi = (pts + h).floor().long().clamp_(-1, R) + 1
-    for cx in (lo[:, 0], hi[:, 0]):
-        for cy in (lo[:, 1], hi[:, 1]):
-            for cz in (lo[:, 2], hi[:, 2]):
-                band[cx, cy, cz] = True
-    band = band[1:-1, 1:-1, 1:-1].reshape(-1)
-    labels, n_comp = ndimage.label(~band.view(R, R, R).numpy())
-    labels = torch.from_numpy(labels.reshape(-1).astype(np.int64))
-    _, first = np.unique(labels.numpy(), return_index=True)
-    reps = torch.from_numpy(first[1:] if labels[first[0]] == 0 else first)  # one per comp
-    band_idx = torch.nonzero(band).squeeze(1)
-    w = winding_number(centres[torch.cat([band_idx, reps])], verts, faces, chunk_size)
-    inside = w.abs() > 0.5
-    occ = torch.zeros(R**3, dtype=torch.bool)
-    occ[band_idx] = inside[: band_idx.numel()]
-    if n_comp:
-        comp_inside = torch.cat([torch.zeros(1, dtype=torch.bool), inside[band_idx.numel() :]])
-        off = ~band
-        occ[off] = comp_inside[labels[off]]
-    return occ.view(R, R, R)
+    w = winding_number(centres, verts, faces, chunk_size)
+    return (w.abs() > 0.5).reshape(R, R, R)
 
 
 def voxelize_solid(
@@ -276,8 +384,8 @@ def voxelize_solid(
     faces,
     resolution: int = 32,
     bounds: float = 0.5,
-    exact: bool | None = None,
-    chunk_size: int = 1 << 21,
+    method: str = "auto",
+    chunk_size: int = 1 << 16,
 ) -> torch.Tensor:
     """Cells whose centre lies inside the mesh by the generalised winding number.
 
@@ -286,20 +394,28 @@ def voxelize_solid(
         faces: (F, 3) long, shared by the batch.
         resolution: R, cells per axis.
         bounds: the grid spans ``[-bounds, bounds]^3``.
-        exact: evaluate the winding number at every centre. ``None`` (default) does so
-            only for meshes that are not closed (:func:`is_closed`); closed meshes use a
-            shortcut that is exact for them (near-surface band + one evaluation per
-            connected off-surface region) and about 10x faster.
-        chunk_size: point-face pairs per evaluation chunk.
+        method: how ``w`` is evaluated. "solid_angle" sums the solid angles of all
+            faces at every centre (:func:`winding_number`; any mesh, ~3 s per
+            1000 faces at 32^3). "ray" counts signed crossings along grid columns,
+            exact for closed meshes only (:func:`is_closed`), milliseconds.
+            "auto" (default) takes "ray" for closed meshes, else "solid_angle".
+        chunk_size: point-face pairs per solid-angle chunk.
 
     Returns:
         (R, R, R) or (N, R, R, R) bool, ``|w| > 0.5`` at the cell centres.
     """
+    if method not in _WINDING_METHODS:
+        raise ValueError(
+            f"method: expected one of {list(_WINDING_METHODS)}, got {method!r}"
+        )
     verts, faces = _as_verts_faces(verts, faces)
     single = verts.dim() == 2
     vb = verts[None] if single else verts
     vb = vb.detach().cpu().to(torch.float64)
-    out = torch.stack([_solid_one(v, faces, resolution, bounds, exact, chunk_size) for v in vb])
+    faces = faces.cpu()
+    out = torch.stack(
+        [_solid_one(v, faces, resolution, bounds, method, chunk_size) for v in vb]
+    )
     return out[0] if single else out
 
 
@@ -352,7 +468,7 @@ def pascal3d_axis_remap(verts: torch.Tensor) -> torch.Tensor:
 
 
 class Alignment(NamedTuple):
-    """A global similarity without rotation, applied as ``v' = (v + translation) * scale``.
+    """A global similarity without rotation: ``v' = (v + translation) * scale``.
 
     translation: (3,) float64. scale: () float64.
     """
@@ -366,13 +482,17 @@ def _bbox(v: torch.Tensor):
     return (lo + hi) / 2, (hi - lo).prod()
 
 
-def global_mean_alignment(pred_verts: Sequence[torch.Tensor], gt_verts: Sequence[torch.Tensor]):
+def global_mean_alignment(
+    pred_verts: Sequence[torch.Tensor], gt_verts: Sequence[torch.Tensor]
+):
     """U-CMR's test-set alignment before 3D IoU (``src/p3d_iou/eval_mean_iou.m``).
 
     Per instance, translation = GT bbox centre - predicted bbox centre and
     scale = (vol(bbox_GT) / vol(bbox_pred))^(1/3); both are averaged over the whole
     test set and the single mean is applied to every prediction (no per-instance
-    alignment, no rotation search).
+    alignment, no rotation search). Applied as ``(v + t) * s`` this maps predicted
+    bbox centres onto GT centres only when the GT centres are near the origin (the
+    Pascal3D+ CADs are, roughly); we keep U-CMR's formula as it is.
 
     Args:
         pred_verts: N tensors (V_i, 3) (or one (N, V, 3) tensor), predictions.
@@ -383,7 +503,8 @@ def global_mean_alignment(pred_verts: Sequence[torch.Tensor], gt_verts: Sequence
     """
     if len(pred_verts) != len(gt_verts) or len(pred_verts) == 0:
         raise ValueError(
-            f"gt_verts: expected as many (>0) shapes as pred_verts ({len(pred_verts)}), "
+            f"gt_verts: expected as many (>0) shapes as pred_verts "
+            f"({len(pred_verts)}), "
             f"got {len(gt_verts)}"
         )
     ts, ss = [], []
@@ -449,7 +570,9 @@ def mesh_iou3d(
         (N,) float32 IoU per instance.
     """
     if method not in _VOXELIZERS:
-        raise ValueError(f"method: expected one of {sorted(_VOXELIZERS)}, got {method!r}")
+        raise ValueError(
+            f"method: expected one of {sorted(_VOXELIZERS)}, got {method!r}"
+        )
     voxelize = _VOXELIZERS[method]
     pred_verts = torch.as_tensor(pred_verts)
     check_shape(pred_verts, "N V 3", "pred_verts")

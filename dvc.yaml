@@ -1,0 +1,141 @@
+# The stage graph. Every stage is a thin script in stages/ over the library in pipeline/.
+# synth -> import -> import_masks -> preprocess -> train@<setting> -> evaluate@<setting> -> tables, figures
+vars:
+  - mask_sets:
+      p3d-pointrend: {dataset: p3d, masks: pointrend}
+      p3d-maskrcnn: {dataset: p3d, masks: maskrcnn}
+      cub-gt: {dataset: cub, masks: gt}
+
+stages:
+  synth:
+    foreach: [p3d, cub]
+    do:
+      cmd: python -m stages.synth ${item}
+      deps:
+        - stages/synth.py
+        - pipeline/data/synth.py
+        - pipeline/data/synth_shapes.py
+        - pipeline/data/synth_birds.py
+        - pipeline/data/synth_texture.py
+        - pipeline/render
+        - pipeline/geometry
+      params: [profile, profiles, data.source, data.synth]
+      outs:
+        - data/synth/${item}
+
+  import:
+    foreach: [p3d, cub]
+    do:
+      cmd: python -m stages.import_data ${item}
+      deps:
+        - stages/import_data.py
+        - pipeline/data/cub.py
+        - pipeline/data/pascal3d.py
+        - pipeline/data/io.py
+        - data/synth/${item}
+      params: [profile, profiles, data.source, data.real, data.on_bad_record]
+      outs:
+        - data/source/${item}
+
+  import_masks:
+    foreach: ${mask_sets}
+    do:
+      cmd: python -m stages.import_masks ${key}
+      deps:
+        - stages/import_masks.py
+        - pipeline/data/masks.py
+        - data/source/${item.dataset}
+      params: [profile, profiles, data.source, data.real, data.on_bad_record]
+      outs:
+        - data/masks/${key}
+
+  preprocess:
+    foreach: ${mask_sets}
+    do:
+      cmd: python -m stages.preprocess ${key}
+      deps:
+        - stages/preprocess.py
+        - pipeline/data/preprocess.py
+        - pipeline/data/io.py
+        - data/source/${item.dataset}
+        - data/masks/${key}
+      params: [profile, profiles, preprocess.image_size, preprocess.pad_factor, data.on_bad_record]
+      outs:
+        - data/preprocessed/${key}
+
+  train:
+    foreach: ${settings}
+    do:
+      cmd: python -m stages.train ${key}
+      deps:
+        - stages/train.py
+        - pipeline/train.py
+        - pipeline/model
+        - pipeline/losses.py
+        - pipeline/render
+        - pipeline/geometry
+        - pipeline/data/loader.py
+        - data/preprocessed/${item.dataset}-${item.masks}
+      params:
+        - profile
+        - profiles
+        - settings.${key}
+        - model
+        - loss
+        - train
+        - preprocess.jitter_factor
+        - preprocess.flip_probability
+      outs:
+        - models/${key}:
+            persist: true   # training resumes from its last checkpoint after a crash
+      plots:
+        - reports/plots/${key}.json:
+            cache: false
+            x: epoch
+
+  evaluate:
+    foreach: ${settings}
+    do:
+      cmd: python -m stages.evaluate ${key}
+      deps:
+        - stages/evaluate.py
+        - pipeline/evaluate.py
+        - pipeline/metrics
+        - pipeline/render
+        - models/${key}
+        - data/preprocessed/${item.dataset}-${item.masks}
+        - data/source/${item.dataset}
+      params: [profile, profiles, eval, settings.${key}]
+      outs:
+        - reports/eval/${key}
+      metrics:
+        - reports/metrics/${key}.json:
+            cache: false
+
+  tables:
+    cmd: python -m stages.tables
+    deps:
+      - stages/tables.py
+      - pipeline/tables.py
+      - pipeline/reports.py
+      - reports/metrics
+    params: [profile, profiles, settings, loss, model.imagenet_weights, data.source]
+    outs:
+      - reports/tables:
+          cache: false
+      - reports/README.md:
+          cache: false
+
+  figures:
+    cmd: python -m stages.figures
+    deps:
+      - stages/figures.py
+      - pipeline/figures.py
+      - reports/eval
+      - models
+      - data/synth/p3d
+      - data/synth/cub
+    params: [profile, profiles, settings]
+    outs:
+      - reports/figures:
+          cache: false
