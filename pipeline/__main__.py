@@ -35,6 +35,81 @@ def _profile(args: argparse.Namespace) -> int:
     return 0
 
 
+def _splits(text: str):
+    return ("train", "val", "test") if text == "all" else [x.strip() for x in text.split(",")]
+
+
+def _import_cub(args: argparse.Namespace) -> int:
+    from pipeline.data.cub import import_cub
+    from pipeline.data.io import DataError
+
+    try:
+        meta = import_cub(args.images, args.annotations, _splits(args.split), args.out,
+                          "skip" if args.skip_bad else "error", progress=True)
+    except DataError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    print(f"{args.out}: {meta.get('counts', meta)}")
+    return 0
+
+
+def _import_pascal3d(args: argparse.Namespace) -> int:
+    from pipeline.data.io import DataError
+    from pipeline.data.pascal3d import import_pascal3d
+
+    try:
+        meta = import_pascal3d(args.root, args.classes, _splits(args.split), args.out, args.masks,
+                               args.mask_source, args.seed, "skip" if args.skip_bad else "error",
+                               progress=True)
+    except DataError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    print(f"{args.out}: {meta.get('counts', meta)}")
+    return 0
+
+
+def _per_image(values: list[str], inputs: list[str], what: str) -> dict[str, str]:
+    out = {}
+    for v in values:
+        if "=" in v:
+            k, _, x = v.partition("=")
+            out[k] = x
+        elif len(inputs) == 1:
+            out[inputs[0]] = v
+        else:
+            raise ValueError(f"--{what} {v!r}: with several inputs write IMAGE={what.upper()}")
+    return out
+
+
+def _reconstruct(args: argparse.Namespace) -> int:
+    from pipeline.checkpoint import CheckpointFormatError, load_model
+    from pipeline.reconstruct import ReconstructError, reconstruct_files
+
+    try:
+        model, _ = load_model(args.checkpoint, args.device)
+    except (FileNotFoundError, CheckpointFormatError, RuntimeError) as e:
+        print(f"error: {args.checkpoint}: {e}", file=sys.stderr)
+        return 2
+    try:
+        bboxes = {k: [float(x) for x in v.split(",")] for k, v in _per_image(args.bbox, args.inputs, "bbox").items()}
+        masks = _per_image(args.mask, args.inputs, "mask")
+    except ValueError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    if any(len(b) != 4 for b in bboxes.values()):
+        print("error: --bbox needs x0,y0,x1,y1", file=sys.stderr)
+        return 2
+    try:
+        done, failed = reconstruct_files(model, args.inputs, args.out, bboxes, masks, args.batch_size)
+    except ReconstructError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    for f, msg in failed:
+        print(f"error: {msg}", file=sys.stderr)
+    print(f"{len(done)} reconstructed into {args.out}, {len(failed)} failed")
+    return 1 if failed else 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argparse tree (kept separate so tests can inspect it)."""
     p = argparse.ArgumentParser(prog="python -m pipeline", description=__doc__,
@@ -46,6 +121,37 @@ def build_parser() -> argparse.ArgumentParser:
     pr.add_argument("--params", default="params.yaml")
     pr.set_defaults(func=_profile)
 
+    imp = sub.add_parser("import", help="import a real dataset into the canonical format")
+    isub = imp.add_subparsers(dest="dataset", required=True)
+    cub = isub.add_parser("cub", help="CUB-200-2011 with the CMR / U-CMR annotations")
+    cub.add_argument("--images", required=True, help="the CUB_200_2011 folder")
+    cub.add_argument("--annotations", required=True, help="the U-CMR cub folder (data/, sfm/)")
+    cub.add_argument("--split", default="train", help="train, val, test, a comma list or all")
+    cub.add_argument("--out", required=True)
+    cub.add_argument("--skip-bad", action="store_true", help="skip and count bad records")
+    cub.set_defaults(func=_import_cub)
+    p3d = isub.add_parser("pascal3d", help="PASCAL3D+ release 1.1")
+    p3d.add_argument("--root", required=True, help="the PASCAL3D+_release1.1 folder")
+    p3d.add_argument("--classes", required=True, help="comma list, e.g. car,aeroplane")
+    p3d.add_argument("--masks", default=None, help="segmenter outputs (or the VOC2012 folder for gt)")
+    p3d.add_argument("--mask-source", default="pointrend", choices=("pointrend", "maskrcnn", "gt"))
+    p3d.add_argument("--split", default="train", help="train, val, test, a comma list or all")
+    p3d.add_argument("--out", required=True)
+    p3d.add_argument("--seed", type=int, default=0)
+    p3d.add_argument("--skip-bad", action="store_true", help="skip and count bad records")
+    p3d.set_defaults(func=_import_pascal3d)
+
+    rec = sub.add_parser("reconstruct", help="textured meshes from your own images")
+    rec.add_argument("inputs", nargs="+", help="image files or folders")
+    rec.add_argument("--checkpoint", required=True)
+    rec.add_argument("--out", required=True)
+    rec.add_argument("--bbox", action="append", default=[],
+                     help="x0,y0,x1,y1 for the single image, or IMAGE=x0,y0,x1,y1 (repeatable)")
+    rec.add_argument("--mask", action="append", default=[],
+                     help="mask file for the single image, or IMAGE=MASK (repeatable)")
+    rec.add_argument("--device", default="cpu")
+    rec.add_argument("--batch-size", type=int, default=8)
+    rec.set_defaults(func=_reconstruct)
     return p
 
 

@@ -295,6 +295,11 @@ def _row_metrics(
     weights_given = params.model.imagenet_weights is not None
     if row.needs_pretrained is True and not weights_given:
         return None, "not run: no ImageNet weights (model.imagenet_weights)", ""
+    if name in metrics and "alias_of" in metrics[name]:
+        twin = metrics[name]["alias_of"]
+        if twin in metrics and "alias_of" not in metrics[twin]:
+            return metrics[twin], "", f"{name}: same run as {twin} ({metrics[name].get('reason', '')})"
+        return None, f"not run: alias of {twin}, whose metrics are missing", ""
     if name in metrics:
         return metrics[name], "", ""
     if row.needs_pretrained is False and name.endswith("_scratch"):

@@ -1,9 +1,18 @@
 """MLflow for the stages: embedded SQLite store in the repo, one run per stage/setting.
 
 The store is ``sqlite:///<repo>/mlflow.db`` with artifacts under ``<repo>/mlartifacts``
-(both ignored by git), unless ``MLFLOW_TRACKING_URI`` says otherwise. Runs are tagged
-with the git commit, the DVC stage name and the resolved-params hash; a later stage of
-the same setting (evaluate after train) reopens the run that carries its setting tag.
+(both ignored by git), unless ``MLFLOW_TRACKING_URI`` says otherwise; a SQLite store
+elsewhere keeps its artifacts in ``mlartifacts/`` beside the database file, and
+``MCMR_ARTIFACT_ROOT`` overrides that. Runs are tagged with the git commit, the DVC
+stage name and the resolved-params hash; a later stage of the same setting (evaluate
+after train) reopens the run that carries its setting tag and params hash.
+
+Tags (``kind`` is the stage name before ``@``, e.g. ``train`` for ``train@cub_n1``):
+
+- ``mcmr.dvc_stage``, ``mcmr.git_commit``, ``mcmr.params_hash``: the stage that created
+  the run; never overwritten when a later stage reopens it.
+- ``mcmr.<kind>_stage``, ``mcmr.<kind>_git_commit``: each stage that logged into it.
+- ``mcmr.setting``: the setting the run belongs to (``setting`` or ``reuse_setting``).
 """
 
 from __future__ import annotations
@@ -11,27 +20,55 @@ from __future__ import annotations
 import contextlib
 import os
 import subprocess
+import sys
+from collections.abc import Iterator
 from pathlib import Path
-from typing import Iterator
 
 REPO = Path(__file__).resolve().parents[1]
+SQLITE_PREFIX = "sqlite:///"
 
 
 def tracking_uri() -> str:
     """``MLFLOW_TRACKING_URI`` or the embedded SQLite store."""
-    return os.environ.get("MLFLOW_TRACKING_URI") or f"sqlite:///{REPO / 'mlflow.db'}"
+    default = f"{SQLITE_PREFIX}{REPO / 'mlflow.db'}"
+    return os.environ.get("MLFLOW_TRACKING_URI") or default
 
 
-def artifact_root() -> str:
-    """Where new experiments keep their artifacts (a local folder by default)."""
-    return os.environ.get("MCMR_ARTIFACT_ROOT") or (REPO / "mlartifacts").as_uri()
+def sqlite_path(uri: str) -> Path | None:
+    """The database file of a ``sqlite:///`` URI (SQLAlchemy: 3 slashes + relative or
+    4 slashes + absolute path), or None for other stores and in-memory SQLite."""
+    if not uri.startswith(SQLITE_PREFIX):
+        return None
+    rest = uri[len(SQLITE_PREFIX) :].split("?", 1)[0]
+    if not rest or rest == ":memory:":
+        return None
+    return Path(rest).resolve()
+
+
+def artifact_root(uri: str | None = None) -> str | None:
+    """Where new experiments of store ``uri`` (default: ours) keep their artifacts.
+
+    ``MCMR_ARTIFACT_ROOT`` if set; else ``mlartifacts/`` beside a SQLite database file
+    (``<repo>/mlartifacts`` for the default store); else None, i.e. the store's own
+    default (a tracking server's artifact root, a file store's folder).
+    """
+    env = os.environ.get("MCMR_ARTIFACT_ROOT")
+    if env:
+        return env.rstrip("/")
+    db = sqlite_path(uri or tracking_uri())
+    return (db.parent / "mlartifacts").as_uri() if db is not None else None
 
 
 def git_commit() -> str:
     """The checkout's commit, or ``unknown`` outside git."""
     try:
         out = subprocess.run(
-            ["git", "rev-parse", "HEAD"], cwd=REPO, capture_output=True, text=True, timeout=10
+            ["git", "rev-parse", "HEAD"],
+            check=False,
+            cwd=REPO,
+            capture_output=True,
+            text=True,
+            timeout=10,
         )
         return out.stdout.strip() or "unknown"
     except (OSError, subprocess.SubprocessError):
@@ -39,13 +76,69 @@ def git_commit() -> str:
 
 
 def _experiment_id(mlflow, name: str) -> str:
+    """Id of experiment ``name``: created (local artifacts) or restored if deleted."""
+    from mlflow.exceptions import MlflowException
+
     exp = mlflow.get_experiment_by_name(name)
-    if exp is not None:
-        return exp.experiment_id
-    try:
-        return mlflow.create_experiment(name, artifact_location=f"{artifact_root()}/{name}")
-    except Exception:  # created concurrently by another process
-        return mlflow.get_experiment_by_name(name).experiment_id
+    if exp is None:
+        root = artifact_root()
+        try:
+            return mlflow.create_experiment(
+                name, artifact_location=f"{root}/{name}" if root else None
+            )
+        except MlflowException:  # created concurrently by another stage
+            exp = mlflow.get_experiment_by_name(name)
+            if exp is None:
+                raise
+    if exp.lifecycle_stage == "deleted":  # deleted in the UI: runs cannot start in it
+        mlflow.MlflowClient().restore_experiment(exp.experiment_id)
+    return exp.experiment_id
+
+
+def _quote(value: str) -> str:
+    """A string literal for an MLflow filter (which has no escape for quotes)."""
+    if "'" in value:
+        raise ValueError(f"quote in a tag value used for lookup: {value!r}")
+    return f"'{value}'"
+
+
+def find_setting_run(
+    mlflow, exp_id: str, setting: str, params_digest: str
+) -> str | None:
+    """Id of the newest active run of ``setting`` with this params hash, or None."""
+    found = mlflow.search_runs(
+        experiment_ids=[exp_id],
+        filter_string=(
+            f"tags.`mcmr.setting` = {_quote(setting)} and "
+            f"tags.`mcmr.params_hash` = {_quote(params_digest)}"
+        ),
+        order_by=["attributes.start_time DESC"],
+        max_results=1,
+        output_format="list",
+    )
+    return found[0].info.run_id if found else None
+
+
+def run_tags(
+    stage: str,
+    params_digest: str,
+    setting: str | None,
+    reopened: bool,
+    extra: dict[str, str] | None = None,
+) -> dict[str, str]:
+    """The tags a stage sets on its run (see the module docstring)."""
+    commit = git_commit()
+    kind = stage.split("@", 1)[0]
+    tags = {f"mcmr.{kind}_stage": stage, f"mcmr.{kind}_git_commit": commit}
+    if not reopened:
+        tags |= {
+            "mcmr.dvc_stage": stage,
+            "mcmr.git_commit": commit,
+            "mcmr.params_hash": params_digest,
+        }
+    if setting is not None:
+        tags["mcmr.setting"] = setting
+    return tags | (extra or {})
 
 
 @contextlib.contextmanager
@@ -56,8 +149,13 @@ def stage_run(
     params_digest: str,
     reuse_setting: str | None = None,
     tags: dict[str, str] | None = None,
+    setting: str | None = None,
 ) -> Iterator[object]:
     """Open (or reopen) an MLflow run for a DVC stage.
+
+    Train opens ``stage_run(exp, name, f"train@{name}", digest, setting=name)``;
+    evaluate opens ``stage_run(exp, name, f"evaluate@{name}", digest,
+    reuse_setting=name)`` and so logs into the train run.
 
     Args:
         experiment: experiment name (one per paper table).
@@ -65,39 +163,32 @@ def stage_run(
         stage: the DVC stage name, e.g. ``train@aerocar_n2``.
         params_digest: hash of the resolved params.
         reuse_setting: reopen the newest run tagged with this setting and the same
-            params hash (evaluate logs into its train run); a new run otherwise.
+            params hash (evaluate logs into its train run); if there is none, a new
+            run tagged with this setting.
         tags: extra tags.
+        setting: tag a new run with this setting (``mcmr.setting``) without looking
+            for an earlier one.
 
     Yields:
         The ``mlflow`` module, with the run active.
     """
     import mlflow
 
+    if setting is not None and reuse_setting is not None and setting != reuse_setting:
+        raise ValueError(f"setting {setting!r} != reuse_setting {reuse_setting!r}")
     mlflow.set_tracking_uri(tracking_uri())
     exp_id = _experiment_id(mlflow, experiment)
     run_id = None
     if reuse_setting is not None:
-        found = mlflow.search_runs(
-            experiment_ids=[exp_id],
-            filter_string=(
-                f"tags.`mcmr.setting` = '{reuse_setting}' and "
-                f"tags.`mcmr.params_hash` = '{params_digest}'"
-            ),
-            order_by=["attributes.start_time DESC"],
-            max_results=1,
-            output_format="list",
-        )
-        if found:
-            run_id = found[0].info.run_id
-    all_tags = {
-        "mcmr.git_commit": git_commit(),
-        "mcmr.dvc_stage": stage,
-        "mcmr.params_hash": params_digest,
-        **(tags or {}),
-    }
-    if run_id is not None:
-        all_tags = {f"mcmr.{stage.split('@')[0]}_stage": stage, **(tags or {})}
-    with mlflow.start_run(run_id=run_id, experiment_id=exp_id, run_name=run_name) as run:
+        run_id = find_setting_run(mlflow, exp_id, reuse_setting, params_digest)
+        if run_id is None:
+            print(
+                f"tracking: no run of {reuse_setting!r} with params {params_digest} in "
+                f"{experiment!r}; {stage} starts a new one",
+                file=sys.stderr,
+            )
+    reopened = run_id is not None
+    all_tags = run_tags(stage, params_digest, setting or reuse_setting, reopened, tags)
+    with mlflow.start_run(run_id=run_id, experiment_id=exp_id, run_name=run_name):
         mlflow.set_tags(all_tags)
         yield mlflow
-        del run

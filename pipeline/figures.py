@@ -1,0 +1,147 @@
+"""Figures of the paper from evaluation arrays and training artifacts (PNG files).
+
+- ``meanshapes_<setting>.png``: every learned meanshape at 5 rotations.
+- ``qualitative_<setting>.png``: input, weighted meanshape, predicted shape, render
+  with the predicted camera, textured prediction at 5 rotations (paper Fig. 6).
+- ``evolution_<setting>.png``: the meanshapes at the logged epochs (supp. figure).
+- ``weights_<setting>.png``: average meanshape weight and argmax usage, sorted.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import tempfile
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+import torch
+from PIL import Image, ImageDraw
+
+from pipeline.evaluate import render_turntable
+
+BORDER = 2
+
+
+def _to_uint8(img: np.ndarray) -> np.ndarray:
+    """(3, H, W) or (H, W, 3) float [0, 1] -> (H, W, 3) uint8."""
+    if img.ndim == 3 and img.shape[0] in (1, 3):
+        img = np.transpose(img, (1, 2, 0))
+    if img.shape[-1] == 1:
+        img = np.repeat(img, 3, -1)
+    return (np.clip(img, 0, 1) * 255 + 0.5).astype(np.uint8)
+
+
+def grid_image(cells: Sequence[Sequence[np.ndarray]], labels: Sequence[str] | None = None,
+               header: Sequence[str] | None = None, cell: int = 96) -> Image.Image:
+    """Compose a labelled grid of images (rows of (3, H, W) float arrays)."""
+    rows = len(cells)
+    cols = max(len(r) for r in cells)
+    left = 120 if labels else 0
+    top = 16 if header else 0
+    canvas = Image.new("RGB", (left + cols * (cell + BORDER), top + rows * (cell + BORDER)), "white")
+    draw = ImageDraw.Draw(canvas)
+    for j, h in enumerate(header or []):
+        draw.text((left + j * (cell + BORDER) + 2, 2), h, fill=(0, 0, 0))
+    for i, r in enumerate(cells):
+        if labels:
+            draw.text((4, top + i * (cell + BORDER) + cell // 2 - 6), labels[i][:18], fill=(0, 0, 0))
+        for j, img in enumerate(r):
+            tile = Image.fromarray(_to_uint8(img)).resize((cell, cell), Image.BILINEAR)
+            canvas.paste(tile, (left + j * (cell + BORDER), top + i * (cell + BORDER)))
+    return canvas
+
+
+def save_png(img: Image.Image, path: Path) -> None:
+    """Atomic PNG write."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".png")
+    os.close(fd)
+    img.save(tmp, format="PNG")
+    os.replace(tmp, path)
+
+
+def meanshape_figure(arrays: dict, out: Path, title: str) -> None:
+    """Every meanshape (rows) at 5 rotations (columns)."""
+    ms = arrays["meanshapes"]  # (S, 5, 3, H, W)
+    usage = arrays["weights"].mean(0) if len(arrays["weights"]) else np.zeros(ms.shape[0])
+    labels = [f"{title} #{i} w={usage[i]:.2f}" for i in range(ms.shape[0])]
+    save_png(grid_image([list(ms[i]) for i in range(ms.shape[0])], labels), out)
+
+
+def qualitative_figure(arrays: dict, out: Path) -> None:
+    """Input, weighted meanshape, predicted shape, predicted-camera render, textured x5."""
+    if "q_input" not in arrays:
+        save_png(grid_image([[np.ones((3, 8, 8))]], ["no test images"]), out)
+        return
+    k = arrays["q_input"].shape[0]
+    rows = []
+    for i in range(k):
+        rows.append([arrays["q_input"][i], arrays["q_meanshape"][i], arrays["q_shape"][i], arrays["q_render"][i]]
+                    + list(arrays["q_textured"][i]))
+    header = ["input", "meanshape", "shape", "render"] + [f"tex {j * 72}deg" for j in range(arrays["q_textured"].shape[1])]
+    save_png(grid_image(rows, header=header), out)
+
+
+def weights_figure(arrays: dict, out: Path, title: str) -> None:
+    """Bar plot: mean meanshape weight and argmax usage, sorted (supp. figure)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    w = arrays["weights"]
+    s = w.shape[1]
+    mean = w.mean(0) if len(w) else np.zeros(s)
+    count = np.bincount(w.argmax(1), minlength=s) / max(len(w), 1) if len(w) else np.zeros(s)
+    order = np.argsort(-mean)
+    fig, ax = plt.subplots(figsize=(max(4, 0.5 * s + 2), 3), dpi=100)
+    x = np.arange(s)
+    ax.bar(x - 0.2, mean[order], 0.4, label="average weight")
+    ax.bar(x + 0.2, count[order], 0.4, label="argmax fraction")
+    ax.set_xticks(x, [str(i) for i in order])
+    ax.set_xlabel("meanshape (sorted by average weight)")
+    ax.set_ylim(0, 1)
+    ax.set_title(title)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fd, tmp = tempfile.mkstemp(dir=out.parent, prefix=f".{out.name}.", suffix=".png")
+    os.close(fd)
+    fig.savefig(tmp)
+    plt.close(fig)
+    os.replace(tmp, out)
+
+
+def read_obj(path: Path) -> tuple[torch.Tensor, torch.Tensor]:
+    """Vertices and faces of a triangle OBJ (as written by pipeline.train.write_obj)."""
+    v, f = [], []
+    for line in path.read_text().splitlines():
+        if line.startswith("v "):
+            v.append([float(x) for x in line.split()[1:4]])
+        elif line.startswith("f "):
+            f.append([int(x.split("/")[0]) - 1 for x in line.split()[1:4]])
+    return torch.tensor(v, dtype=torch.float32), torch.tensor(f, dtype=torch.long)
+
+
+def evolution_figure(model_dir: Path, out: Path, max_epochs: int = 6) -> bool:
+    """Meanshapes (rows) over the logged epochs (columns), one view each."""
+    epochs = sorted((model_dir / "artifacts").glob("epoch_*"))
+    if not epochs:
+        return False
+    if len(epochs) > max_epochs:
+        idx = np.linspace(0, len(epochs) - 1, max_epochs).round().astype(int)
+        epochs = [epochs[i] for i in idx]
+    cols, header = [], []
+    for ep in epochs:
+        objs = sorted(ep.glob("meanshape_*.obj"))
+        renders = []
+        for o in objs:
+            v, f = read_obj(o)
+            renders.append(render_turntable(v[None], f, 96, views=1)[0, 0].numpy())
+        cols.append(renders)
+        header.append("epoch " + str(int(re.sub(r"\D", "", ep.name))))
+    s = max(len(c) for c in cols)
+    rows = [[c[i] if i < len(c) else np.ones((3, 96, 96)) for c in cols] for i in range(s)]
+    save_png(grid_image(rows, labels=[f"meanshape {i}" for i in range(s)], header=header), out)
+    return True

@@ -1,0 +1,78 @@
+"""Stage `evaluate@<setting>`: every metric of the tables for one trained setting.
+
+Usage: python -m stages.evaluate <setting>
+Writes reports/metrics/<setting>.json (DVC metrics) and reports/eval/<setting>/ (arrays
+for the figures), and logs the numbers into the setting's MLflow training run.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import sys
+import time
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from pipeline.checkpoint import load_model
+from pipeline.data.loader import CropDataset
+from pipeline.evaluate import evaluate
+from pipeline.tables import setting_experiment
+from stages.common import DATA, MODELS, REPORTS, params_or_exit, write_json
+from stages.tracking import stage_run
+
+
+def flat_numbers(d: dict, prefix: str = "") -> dict[str, float]:
+    out = {}
+    for k, v in d.items():
+        if isinstance(v, dict):
+            out.update(flat_numbers(v, f"{prefix}{k}."))
+        elif isinstance(v, (int, float)) and not isinstance(v, bool) and v == v:
+            out[f"{prefix}{k}"] = float(v)
+    return out
+
+
+def main(name: str) -> None:
+    params = params_or_exit()
+    setting = params.setting(name)
+    metrics_path, eval_dir = REPORTS / "metrics" / f"{name}.json", REPORTS / "eval" / name
+    alias = MODELS / name / "alias.json"
+    if alias.exists():
+        write_json(metrics_path, json.loads(alias.read_text()))
+        eval_dir.mkdir(parents=True, exist_ok=True)
+        return
+    t0 = time.perf_counter()
+    device = "cuda" if torch.cuda.is_available() else "cpu"
+    model, _ = load_model(MODELS / name / "checkpoint.pt", device)
+    folder = DATA / "preprocessed" / f"{setting.dataset}-{setting.masks}"
+    test_ds = CropDataset(folder, "test", setting.classes)
+    result = evaluate(model, test_ds, DATA / "source" / setting.dataset, list(setting.classes), params.eval,
+                      device=device, progress=lambda it: tqdm(it, desc=f"evaluate {name}"))
+    m = result.metrics
+    m["setting"] = name
+    m["pretrained_used"] = bool(setting.pretrained and params.model.imagenet_weights is not None)
+    m["percept_enabled"] = params.loss.vgg_weights is not None
+    m["eval_seconds"] = time.perf_counter() - t0
+    tmp = eval_dir.with_name(f".{name}.tmp-{os.getpid()}")
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir(parents=True)
+    np.savez_compressed(tmp / "figures.npz", **result.figures)
+    shutil.rmtree(eval_dir, ignore_errors=True)
+    os.replace(tmp, eval_dir)
+    write_json(metrics_path, m)
+    # The train run is keyed by the digest it was trained with (an eval-only change keeps it).
+    stamp = MODELS / name / "params_digest.txt"
+    digest = stamp.read_text().strip() if stamp.exists() else params.digest()
+    with stage_run(setting_experiment().get(name, "other"), name, f"evaluate@{name}", digest,
+                   reuse_setting=name, tags={"mcmr.setting": name}) as mlflow:
+        mlflow.log_metrics({f"test.{k}": v for k, v in flat_numbers(m).items()})
+        mlflow.log_artifact(str(metrics_path), artifact_path="evaluation")
+    print(f"evaluate@{name}: 3D IoU {m.get('iou3d_surface')}, mask IoU {m['mask_iou_pred_cam']:.3f} "
+          f"({m['eval_seconds']:.1f} s)")
+
+
+if __name__ == "__main__":
+    main(sys.argv[1])

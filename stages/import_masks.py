@@ -1,0 +1,43 @@
+"""Stage `import_masks@<dataset>-<source>`: segmenter outputs -> one PNG per object.
+
+Usage: python -m stages.import_masks p3d-pointrend|p3d-maskrcnn|cub-gt
+The synthetic benchmark ships its masks in the external segmenters' formats
+(PointRend: PNG per object; Mask R-CNN: COCO RLE JSON; CUB: PNG), so the default
+graph runs the same import code as real data.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+from pipeline.data.io import DataError
+from pipeline.data.masks import import_masks
+from stages.common import DATA, params_or_exit
+
+
+def detect_format(folder: Path) -> str:
+    """``coco_rle`` when an ``instances.json`` is there, ``png`` otherwise."""
+    return "coco_rle" if (folder / "instances.json").is_file() else "png"
+
+
+def main(key: str) -> None:
+    params = params_or_exit()
+    dataset, source = key.split("-", 1)
+    collection = DATA / "source" / dataset
+    if params.data.source == "real" and dataset == "p3d":
+        if not params.data.real.pascal_masks:
+            raise SystemExit("error: data.real.pascal_masks is not set")
+        masks = Path(params.data.real.pascal_masks) / source
+    else:
+        masks = collection / "masks" / source
+    try:
+        meta = import_masks(collection, source, detect_format(masks), masks, DATA / "masks" / key,
+                            on_bad_record=params.data.on_bad_record, progress=True)
+    except DataError as e:
+        raise SystemExit(f"error: {e}") from None
+    print(f"import_masks@{key}: {meta.get('counts', '')}")
+
+
+if __name__ == "__main__":
+    main(sys.argv[1])

@@ -1,0 +1,28 @@
+"""Stage `preprocess@<dataset>-<source>`: square crops as packed arrays, once.
+
+Usage: python -m stages.preprocess p3d-pointrend|p3d-maskrcnn|cub-gt
+"""
+
+from __future__ import annotations
+
+import sys
+
+from pipeline.data.io import DataError
+from pipeline.data.preprocess import preprocess
+from stages.common import DATA, params_or_exit
+
+
+def main(key: str) -> None:
+    params = params_or_exit()
+    dataset, source = key.split("-", 1)
+    try:
+        meta = preprocess(DATA / "source" / dataset, DATA / "masks" / key, DATA / "preprocessed" / key,
+                          params.preprocess.image_size, params.preprocess.pad_factor,
+                          on_bad_record=params.data.on_bad_record, mask_source=source)
+    except DataError as e:
+        raise SystemExit(f"error: {e}") from None
+    print(f"preprocess@{key}: {meta.get('counts', '')}")
+
+
+if __name__ == "__main__":
+    main(sys.argv[1])

@@ -1,0 +1,84 @@
+"""Stage `train@<setting>`: fit MCMR for one table row, tracked in MLflow.
+
+Usage: python -m stages.train <setting>    (e.g. aerocar_n2)
+Resumes from models/<setting>/checkpoint.pt when it was made with the same params.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import sys
+from pathlib import Path
+
+import torch
+
+from pipeline.data.loader import CropDataset
+from pipeline.tables import setting_experiment, setting_tables
+from pipeline.train import fit
+from stages.common import DATA, MODELS, REPORTS, params_or_exit, write_json
+from stages.tracking import stage_run
+
+
+def twin_of(name: str, params) -> str | None:
+    """The pretrained setting a ``pretrained: false`` setting would repeat without weights."""
+    s = params.setting(name)
+    if s.pretrained or params.model.imagenet_weights is not None:
+        return None
+    for other, o in params.settings.items():
+        if other != name and o.pretrained and (o.dataset, o.classes, o.meanshapes, o.subdivision, o.masks) == (
+            s.dataset, s.classes, s.meanshapes, s.subdivision, s.masks
+        ):
+            return other
+    return None
+
+
+def numeric(d: dict) -> dict:
+    return {k: float(v) for k, v in d.items() if isinstance(v, (int, float)) and not isinstance(v, bool)}
+
+
+def main(name: str) -> None:
+    params = params_or_exit()
+    setting = params.setting(name)
+    out, plots = MODELS / name, REPORTS / "plots" / f"{name}.json"
+    digest = params.digest()
+    twin = twin_of(name, params)
+    if twin is not None:
+        shutil.rmtree(out, ignore_errors=True)
+        write_json(out / "alias.json", {"alias_of": twin, "reason": "no ImageNet weights: "
+                   f"{twin} already trained from scratch with the same setting"})
+        write_json(plots, [])
+        print(f"train@{name}: same run as {twin} (no ImageNet weights); nothing to train")
+        return
+    stamp = out / "params_digest.txt"
+    if out.exists() and (not stamp.exists() or stamp.read_text().strip() != digest):
+        shutil.rmtree(out)  # params changed: never resume someone else's run
+    out.mkdir(parents=True, exist_ok=True)
+    stamp.write_text(digest + "\n")
+    folder = DATA / "preprocessed" / f"{setting.dataset}-{setting.masks}"
+    pp, tp = params.preprocess, params.train
+    train_ds = CropDataset(folder, "train", setting.classes, augment=True, jitter_factor=pp.jitter_factor,
+                           flip_probability=pp.flip_probability, seed=tp.seed)
+    val_ds = CropDataset(folder, "val", setting.classes)
+    device = "cuda" if torch.cuda.is_available() else "cpu"
+    tags = {"mcmr.setting": name, "mcmr.tables": ",".join(setting_tables().get(name, []))}
+    with stage_run(setting_experiment().get(name, "other"), name, f"train@{name}", digest, tags=tags) as mlflow:
+        mlflow.log_params({**params.flat(), **{f"setting.{k}": v for k, v in params.to_dict()["settings"][name].items()},
+                           "pretrained_used": params.model.imagenet_weights is not None and setting.pretrained,
+                           "percept_enabled": params.loss.vgg_weights is not None})
+        result = fit(
+            train_ds, val_ds, setting, params.model, params.loss_weights(setting.dataset), params.loss, tp,
+            pp.image_size, out,
+            log_metrics=lambda m, step: mlflow.log_metrics(numeric(m), step=step),
+            log_artifact=lambda p: mlflow.log_artifact(str(p), artifact_path="training"),
+            resume=True, device=device, params_dict={"params": params.to_dict(), "setting": name},
+        )
+        mlflow.log_artifact(str(result.checkpoint), artifact_path="checkpoint")
+    write_json(plots, [{"epoch": h.get("epoch"), **numeric(h)} for h in result.history])
+    write_json(out / "train_summary.json", {"epochs": result.epochs, "steps": result.steps, "level": result.level,
+                                             "resumed_from": result.resumed_from})
+    print(f"train@{name}: {result.epochs} epochs, {result.steps} steps, level {result.level}")
+
+
+if __name__ == "__main__":
+    main(sys.argv[1])

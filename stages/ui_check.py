@@ -1,0 +1,457 @@
+"""Check the MLflow UI of a store: every table experiment and its runs are there.
+
+Usage: python -m stages.ui_check [--port N] [--screenshot reports/figures/mlflow_ui.png]
+           [--tracking-uri URI] [--expect EXPERIMENT=RUN,RUN ...] [--no-browser]
+           [--no-dom] [--timeout S] [--window-size W,H] [--report out.json]
+
+Starts ``mlflow ui`` on 127.0.0.1 (a free port unless ``--port``) against the store
+(default: the repo's ``mlflow.db``; an ``http://`` URI is checked as it is, without
+starting anything), in its own process group, with
+``MLFLOW_SERVER_ENABLE_JOB_EXECUTION=false`` and ``--workers 1`` (about 0.5 GB), waits
+for ``/health``, lists experiments and runs over the REST API, then with headless
+Chromium writes
+
+- ``<screenshot>``: the runs of all table experiments in one compare view,
+- ``<stem>_experiments.png``: the experiment list,
+- ``<stem>_<experiment>.png``: each table experiment's runs page,
+
+and looks for every run name in the rendered DOM of its experiment page
+(``chromium --dump-dom``). The server's process group is always killed at the end.
+
+Expected runs: ``--expect`` (repeatable), else each setting of params.yaml as a run of
+its table's experiment (``pipeline.tables.setting_experiment``).
+Exit status: 0 all found; 1 an experiment or run is missing; 2 cannot check (no
+chromium, no store, the server did not come up).
+"""
+
+from __future__ import annotations
+
+import argparse
+import html
+import json
+import os
+import re
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+import urllib.error
+import urllib.parse
+import urllib.request
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Self
+
+from stages import tracking
+
+HOST = "127.0.0.1"
+CHROMIUM_NAMES = ("chromium", "chromium-browser")
+# --no-sandbox: needed as root and in most containers; it only loads our localhost UI.
+CHROMIUM_FLAGS = (
+    "--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
+    "--disable-component-update", "--disable-sync", "--no-first-run",
+    "--hide-scrollbars",
+)  # fmt: skip
+
+
+class CheckError(RuntimeError):
+    """The check cannot run (exit status 2)."""
+
+
+def find_chromium() -> str:
+    """Path of the Chromium binary, or a CheckError saying how to install it."""
+    for name in CHROMIUM_NAMES:
+        path = shutil.which(name)
+        if path:
+            return path
+    raise CheckError("chromium not installed: apt-get install chromium")
+
+
+def free_port() -> int:
+    """A TCP port on 127.0.0.1 that nothing listens on right now."""
+    with socket.socket() as s:
+        s.bind((HOST, 0))
+        return s.getsockname()[1]
+
+
+def _kill_group(proc: subprocess.Popen, grace_s: float = 15.0) -> None:
+    """SIGTERM the process group led by ``proc`` (started with setsid), then SIGKILL."""
+    for sig, wait_s in ((signal.SIGTERM, grace_s), (signal.SIGKILL, 5.0)):
+        try:
+            os.killpg(proc.pid, sig)
+        except ProcessLookupError:
+            break
+        try:
+            proc.wait(timeout=wait_s)
+        except subprocess.TimeoutExpired:
+            continue
+        # the leader is gone; children of the group may still be shutting down
+        deadline = time.monotonic() + wait_s
+        while time.monotonic() < deadline and _group_alive(proc.pid):
+            time.sleep(0.2)
+        if not _group_alive(proc.pid):
+            break
+
+
+def _group_alive(pgid: int) -> bool:
+    try:
+        os.killpg(pgid, 0)
+        return True
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+
+
+@dataclass
+class MlflowServer:
+    """``mlflow ui`` on 127.0.0.1 in its own process group; use as a context manager."""
+
+    tracking_uri: str
+    port: int | None = None
+    timeout_s: float = 90.0
+    proc: subprocess.Popen | None = None
+    log_path: Path | None = None
+
+    @property
+    def url(self) -> str:
+        return f"http://{HOST}:{self.port}"
+
+    def __enter__(self) -> Self:
+        self.port = self.port or free_port()
+        mlflow_bin = Path(sys.executable).with_name("mlflow")
+        cmd = (
+            [str(mlflow_bin)]
+            if mlflow_bin.exists()
+            else [sys.executable, "-m", "mlflow"]
+        )
+        cmd += ["ui", "--host", HOST, "--port", str(self.port), "--workers", "1"]
+        cmd += ["--backend-store-uri", self.tracking_uri]
+        root = tracking.artifact_root(self.tracking_uri)
+        if root:
+            cmd += ["--default-artifact-root", root]
+        env = dict(os.environ, MLFLOW_SERVER_ENABLE_JOB_EXECUTION="false")
+        env |= {"MLFLOW_DISABLE_TELEMETRY": "true", "DO_NOT_TRACK": "true"}
+        fd, log = tempfile.mkstemp(prefix="mlflow-ui-", suffix=".log")
+        self.log_path = Path(log)
+        with os.fdopen(fd, "w") as out:
+            self.proc = subprocess.Popen(
+                cmd, stdout=out, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                env=env, start_new_session=True,
+            )  # fmt: skip
+        try:
+            self._wait_healthy()
+        except BaseException:
+            self.stop()
+            raise
+        return self
+
+    def _wait_healthy(self) -> None:
+        deadline = time.monotonic() + self.timeout_s
+        while time.monotonic() < deadline:
+            if self.proc.poll() is not None:
+                raise CheckError(
+                    f"mlflow ui exited ({self.proc.returncode}):\n{self.log_tail()}"
+                )
+            try:
+                with urllib.request.urlopen(f"{self.url}/health", timeout=5) as r:
+                    if r.status == 200:
+                        return
+            except (urllib.error.URLError, OSError):
+                pass
+            time.sleep(0.5)
+        raise CheckError(
+            f"{self.url}/health not OK after {self.timeout_s:.0f} s:\n{self.log_tail()}"
+        )
+
+    def log_tail(self, n: int = 20) -> str:
+        if self.log_path is None or not self.log_path.exists():
+            return ""
+        return "\n".join(self.log_path.read_text(errors="replace").splitlines()[-n:])
+
+    def stop(self) -> None:
+        if self.proc is not None:
+            _kill_group(self.proc)
+        if self.log_path is not None:
+            self.log_path.unlink(missing_ok=True)
+
+    def __exit__(self, *exc) -> None:
+        self.stop()
+
+
+def rest(base: str, endpoint: str, body: dict) -> dict:
+    """POST ``body`` to ``<base>/api/2.0/mlflow/<endpoint>``; the JSON answer."""
+    req = urllib.request.Request(
+        f"{base}/api/2.0/mlflow/{endpoint}",
+        data=json.dumps(body).encode(),
+        headers={"Content-Type": "application/json"},
+    )
+    try:
+        with urllib.request.urlopen(req, timeout=30) as r:
+            return json.loads(r.read() or b"{}")
+    except urllib.error.HTTPError as e:
+        raise CheckError(f"{endpoint}: HTTP {e.code}: {e.read()[:300]!r}") from None
+    except (urllib.error.URLError, OSError) as e:
+        raise CheckError(f"{endpoint}: {base} not reachable: {e}") from None
+
+
+def _pages(base: str, endpoint: str, body: dict, key: str) -> Iterator[dict]:
+    token = None
+    while True:
+        page = rest(base, endpoint, body | ({"page_token": token} if token else {}))
+        yield from page.get(key, [])
+        token = page.get("next_page_token")
+        if not token:
+            return
+
+
+def list_store(base: str) -> dict[str, dict]:
+    """Active experiments over REST: ``{name: {"id": id, "runs": [run names]}}``."""
+    out = {}
+    body = {"max_results": 1000, "view_type": "ACTIVE_ONLY"}
+    for exp in _pages(base, "experiments/search", body, "experiments"):
+        body = {"experiment_ids": [exp["experiment_id"]], "max_results": 1000}
+        runs = _pages(base, "runs/search", body, "runs")
+        names = [r["info"].get("run_name", "") for r in runs]
+        out[exp["name"]] = {"id": exp["experiment_id"], "runs": sorted(names)}
+    return out
+
+
+def missing_runs(expected: dict[str, list[str]], store: dict[str, dict]) -> list[str]:
+    """One line per expected experiment or run the store lacks."""
+    problems = []
+    for exp, runs in sorted(expected.items()):
+        if exp not in store:
+            problems.append(
+                f"experiment {exp!r} missing (expected runs: {', '.join(runs)})"
+            )
+            continue
+        lacking = [r for r in runs if r not in store[exp]["runs"]]
+        if lacking:
+            problems.append(f"experiment {exp!r}: runs missing: {', '.join(lacking)}")
+    return problems
+
+
+def expected_from_params(path: Path = Path("params.yaml")) -> dict[str, list[str]]:
+    """Each setting of params.yaml as a run of its table's experiment."""
+    from pipeline.config import ParamsError, load_params
+    from pipeline.tables import setting_experiment
+
+    try:
+        settings = load_params(path).settings
+    except (ParamsError, OSError) as e:
+        raise CheckError(f"cannot read the expected runs from {path}: {e}") from None
+    exp_of = setting_experiment()
+    out: dict[str, list[str]] = {}
+    for name in settings:
+        if name in exp_of:
+            out.setdefault(exp_of[name], []).append(name)
+    return out
+
+
+def parse_expect(items: list[str]) -> dict[str, list[str]]:
+    """``["table3=cub_n1,cub_n14", ...]`` -> ``{"table3": ["cub_n1", "cub_n14"]}``."""
+    out: dict[str, list[str]] = {}
+    for item in items:
+        exp, sep, runs = item.partition("=")
+        if not sep or not exp:
+            raise CheckError(f"--expect {item!r}: expected EXPERIMENT=RUN,RUN")
+        out.setdefault(exp, []).extend(r for r in runs.split(",") if r)
+    return out
+
+
+@dataclass
+class Chromium:
+    """Headless Chromium, a throw-away profile; each call in its own process group."""
+
+    binary: str
+    window: str = "1400,900"
+    budget_ms: int = 15000
+    timeout_s: float = 90.0
+    profile: str = field(
+        default_factory=lambda: tempfile.mkdtemp(prefix="mcmr-chromium-")
+    )
+
+    def _run(
+        self, url: str, *extra: str, budget_ms: int | None = None, window: str = ""
+    ) -> str:
+        cmd = [self.binary, *CHROMIUM_FLAGS, f"--user-data-dir={self.profile}"]
+        cmd += [f"--virtual-time-budget={budget_ms or self.budget_ms}"]
+        cmd += [f"--window-size={window or self.window}", *extra, url]
+        proc = subprocess.Popen(
+            cmd,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.DEVNULL,
+            stdin=subprocess.DEVNULL,
+            text=True,
+            start_new_session=True,
+        )
+        try:
+            out, _ = proc.communicate(timeout=self.timeout_s)
+        except subprocess.TimeoutExpired:
+            raise CheckError(
+                f"chromium took over {self.timeout_s:.0f} s on {url}"
+            ) from None
+        finally:
+            _kill_group(proc, grace_s=5.0)
+        return out
+
+    def screenshot(self, url: str, png: Path) -> Path:
+        png.parent.mkdir(parents=True, exist_ok=True)
+        png.unlink(missing_ok=True)
+        self._run(url, f"--screenshot={png.resolve()}")
+        if not png.exists() or png.stat().st_size == 0:
+            raise CheckError(f"chromium wrote no screenshot of {url}")
+        return png
+
+    def dom(self, url: str, budget_ms: int | None = None) -> str:
+        """The DOM after the SPA ran, in a tall window: the run table is virtualised,
+        so only rows inside the window are in the DOM."""
+        width = self.window.split(",")[0]
+        return self._run(url, "--dump-dom", budget_ms=budget_ms, window=f"{width},4000")
+
+    def close(self) -> None:
+        shutil.rmtree(self.profile, ignore_errors=True)
+
+
+def names_in_dom(dom: str, names: list[str]) -> list[str]:
+    """The names that appear as a whole text node (``>name<``) in the DOM."""
+    return [n for n in names if f">{html.escape(n, quote=False)}<" in dom]
+
+
+def _slug(name: str) -> str:
+    return re.sub(r"[^A-Za-z0-9_.-]+", "_", name)
+
+
+def check_ui(
+    base: str,
+    expected: dict[str, list[str]],
+    screenshot: Path | None,
+    chromium: Chromium | None,
+    dom: bool = True,
+) -> dict:
+    """List the store over REST, screenshot and read the DOM; a JSON-able report."""
+    store = list_store(base)
+    problems = missing_runs(expected, store)
+    report = {"url": base, "store": store, "expected": expected}
+    report |= {"screenshots": [], "dom": {}}
+    present = [e for e in sorted(expected) if e in store]
+    ids = sorted(store[e]["id"] for e in present)
+    query = urllib.parse.quote(json.dumps(ids, separators=(",", ":")))
+    compare_url = f"{base}/#/compare-experiments/s?experiments={query}"
+
+    def runs_url(e: str) -> str:
+        return f"{base}/#/experiments/{store[e]['id']}/runs"
+
+    if chromium is not None and screenshot is not None:
+        stem = screenshot.with_suffix("")
+        pages = [(screenshot, compare_url)] if present else []
+        pages.append((Path(f"{stem}_experiments.png"), f"{base}/#/experiments"))
+        pages += [(Path(f"{stem}_{_slug(e)}.png"), runs_url(e)) for e in present]
+        for png, url in pages:
+            report["screenshots"].append(str(chromium.screenshot(url, png)))
+    if chromium is not None and dom and present:
+        want = {e: [r for r in expected[e] if r in store[e]["runs"]] for e in present}
+        names = sorted({r for runs in want.values() for r in runs})
+        rendered = set(names_in_dom(chromium.dom(compare_url), names))
+        for e in present:
+            if not set(want[e]) <= rendered:  # a slow SPA or a long table: own page
+                slow = chromium.dom(runs_url(e), budget_ms=3 * chromium.budget_ms)
+                rendered |= set(names_in_dom(slow, want[e]))
+            lacking = [r for r in want[e] if r not in rendered]
+            report["dom"][e] = {"found": sorted(set(want[e]) - set(lacking))}
+            report["dom"][e]["missing"] = lacking
+            if lacking:
+                lacking_s = ", ".join(lacking)
+                problems.append(
+                    f"experiment {e!r}: runs not rendered in UI: {lacking_s}"
+                )
+    report["problems"] = problems
+    return report
+
+
+def _args(argv: list[str] | None) -> argparse.Namespace:
+    p = argparse.ArgumentParser(
+        prog="python -m stages.ui_check", description=__doc__.split("\n")[0]
+    )
+    p.add_argument("--port", type=int, help="port for mlflow ui (default: a free one)")
+    p.add_argument(
+        "--screenshot", type=Path, default=Path("reports/figures/mlflow_ui.png")
+    )
+    p.add_argument(
+        "--tracking-uri", help="store (default: MLFLOW_TRACKING_URI or repo mlflow.db)"
+    )
+    p.add_argument(
+        "--expect", action="append", default=[], metavar="EXPERIMENT=RUN,RUN"
+    )
+    p.add_argument("--no-browser", action="store_true", help="REST checks only")
+    p.add_argument("--no-dom", action="store_true", help="screenshots, no DOM check")
+    p.add_argument("--timeout", type=float, default=90.0, help="server start limit (s)")
+    p.add_argument("--window-size", default="1400,900")
+    p.add_argument("--report", type=Path, help="write the findings as JSON")
+    return p.parse_args(argv)
+
+
+def _raise_exit(signum, frame):  # SIGTERM -> SystemExit, so the server is killed too
+    raise SystemExit(128 + signum)
+
+
+def main(argv: list[str] | None = None) -> int:
+    a = _args(argv)
+    uri = a.tracking_uri or tracking.tracking_uri()
+    chromium = None
+    try:
+        if not a.no_browser:
+            chromium = Chromium(find_chromium(), window=a.window_size)
+        expected = parse_expect(a.expect) if a.expect else expected_from_params()
+        db = tracking.sqlite_path(uri)
+        if db is not None and not db.exists():
+            raise CheckError(
+                f"no MLflow store at {db}: run the pipeline first (dvc repro)"
+            )
+        previous = signal.signal(signal.SIGTERM, _raise_exit)
+        try:
+            if uri.startswith(("http://", "https://")):
+                report = check_ui(
+                    uri.rstrip("/"), expected, a.screenshot, chromium, not a.no_dom
+                )
+            else:
+                with MlflowServer(uri, a.port, a.timeout) as server:
+                    print(
+                        f"mlflow ui on {server.url} (pid {server.proc.pid}) for {uri}"
+                    )
+                    report = check_ui(
+                        server.url, expected, a.screenshot, chromium, not a.no_dom
+                    )
+                    report["server_pid"] = server.proc.pid
+        finally:
+            signal.signal(signal.SIGTERM, previous)
+    except CheckError as e:
+        print(f"ui_check: error: {e}", file=sys.stderr)
+        return 2
+    finally:
+        if chromium is not None:
+            chromium.close()
+    for exp in sorted(expected):
+        runs = report["store"].get(exp, {}).get("runs")
+        print(f"{exp}: {'missing' if runs is None else ', '.join(runs) or '(no runs)'}")
+    for png in report["screenshots"]:
+        print(f"screenshot: {png}")
+    if a.report is not None:
+        a.report.parent.mkdir(parents=True, exist_ok=True)
+        a.report.write_text(json.dumps(report, indent=2, sort_keys=True) + "\n")
+    for problem in report["problems"]:
+        print(f"ui_check: {problem}", file=sys.stderr)
+    if report["problems"]:
+        return 1
+    n = sum(len(r) for r in expected.values())
+    print(f"ui_check: ok, {len(expected)} experiments and {n} runs found")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

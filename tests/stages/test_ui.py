@@ -1,0 +1,138 @@
+"""stages.ui_check end to end: a tmp store seen through ``mlflow ui`` and Chromium.
+
+Needs Debian's ``chromium`` (CI: ``apt-get install -y --no-install-recommends
+chromium``); skipped without it. One server start (<= 90 s) for the whole module,
+always stopped by ui_check itself.
+"""
+
+import json
+import os
+import shutil
+
+import pytest
+
+from stages import tracking, ui_check
+
+EXPECTED = {"table3": ["cub_n1", "cub_n14"], "table4": ["aerocar_n1", "aerocar_n2"]}
+
+
+@pytest.fixture(scope="module")
+def store(tmp_path_factory):
+    """A tmp SQLite store with table experiments and setting runs (train + evaluate)."""
+    pytest.importorskip("mlflow")
+    root = tmp_path_factory.mktemp("ui_store")
+    uri = f"sqlite:///{root / 'mlflow.db'}"
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv("MLFLOW_TRACKING_URI", uri)
+        mp.delenv("MCMR_ARTIFACT_ROOT", raising=False)
+        mp.delenv("MLFLOW_RUN_ID", raising=False)
+        for exp, names in EXPECTED.items():
+            for name in names:
+                with tracking.stage_run(
+                    exp, name, f"train@{name}", "0123abcd", setting=name
+                ) as m:
+                    m.log_params({"setting": name})
+                    m.log_metric("loss", 0.5, step=0)
+                with tracking.stage_run(
+                    exp, name, f"evaluate@{name}", "0123abcd", reuse_setting=name
+                ) as m:
+                    m.log_metric("mask_iou_pred_cam", 0.6)
+        import mlflow
+
+        mlflow.set_tracking_uri(None)
+    return uri
+
+
+def _expect_args(expected: dict) -> list[str]:
+    return [a for e, r in expected.items() for a in ("--expect", f"{e}={','.join(r)}")]
+
+
+def test_missing_runs_message():
+    store = {"table3": {"id": "1", "runs": ["cub_n1"]}}
+    problems = ui_check.missing_runs(
+        {"table3": ["cub_n1", "cub_n14"], "table4": ["aerocar_n1"]}, store
+    )
+    assert problems == [
+        "experiment 'table3': runs missing: cub_n14",
+        "experiment 'table4' missing (expected runs: aerocar_n1)",
+    ]
+    assert ui_check.missing_runs({"table3": ["cub_n1"]}, store) == []
+
+
+def test_names_in_dom_whole_text_nodes():
+    dom = '<a href="#/x"><span class="c">cub_n14</span></a>'
+    assert ui_check.names_in_dom(dom, ["cub_n1", "cub_n14"]) == ["cub_n14"]
+
+
+def test_parse_expect():
+    got = ui_check.parse_expect(["table3=cub_n1,cub_n14", "table4=aerocar_n1"])
+    assert got == {"table3": ["cub_n1", "cub_n14"], "table4": ["aerocar_n1"]}
+    with pytest.raises(ui_check.CheckError, match="EXPERIMENT=RUN"):
+        ui_check.parse_expect(["table3"])
+
+
+def test_no_chromium_is_a_clear_error(tmp_path, monkeypatch, capsys):
+    monkeypatch.setenv("PATH", str(tmp_path))  # no chromium here
+    args = ["--tracking-uri", f"sqlite:///{tmp_path / 'none.db'}"]
+    assert ui_check.main([*args, *_expect_args(EXPECTED)]) == 2
+    assert "chromium not installed: apt-get install chromium" in capsys.readouterr().err
+
+
+def test_missing_store_is_a_clear_error(tmp_path, capsys):
+    args = ["--tracking-uri", f"sqlite:///{tmp_path / 'none.db'}", "--no-browser"]
+    assert ui_check.main([*args, *_expect_args(EXPECTED)]) == 2
+    assert "no MLflow store at" in capsys.readouterr().err
+    assert not (tmp_path / "none.db").exists()  # not created by the check
+
+
+def test_missing_run_exits_1(monkeypatch, capsys):
+    fake = {"table3": {"id": "1", "runs": ["cub_n1", "cub_n14"]}}
+    monkeypatch.setattr(ui_check, "list_store", lambda base: fake)
+    args = ["--tracking-uri", "http://127.0.0.1:9", "--no-browser"]  # no server needed
+    args += ["--expect", "table3=cub_n1,not_a_run", "--expect", "table9=cub_n1"]
+    assert ui_check.main(args) == 1
+    err = capsys.readouterr().err
+    assert "experiment 'table3': runs missing: not_a_run" in err
+    assert "experiment 'table9' missing (expected runs: cub_n1)" in err
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(
+    not any(shutil.which(n) for n in ui_check.CHROMIUM_NAMES),
+    reason="chromium not installed (CI: apt-get install -y --no-install-recommends chromium)",
+)
+def test_ui_shows_every_run(store, tmp_path, capsys):
+    png, report_path = tmp_path / "ui.png", tmp_path / "report.json"
+    args = [
+        "--tracking-uri",
+        store,
+        "--screenshot",
+        str(png),
+        "--report",
+        str(report_path),
+    ]
+    args += ["--timeout", "90"]
+    rc = ui_check.main([*args, *_expect_args(EXPECTED)])
+    out = capsys.readouterr()
+    assert rc == 0, out.err
+    report = json.loads(report_path.read_text())
+    # every run, over REST and in the rendered page
+    for exp, names in EXPECTED.items():
+        assert set(names) <= set(report["store"][exp]["runs"])
+        assert report["dom"][exp] == {"found": sorted(names), "missing": []}
+    assert report["problems"] == []
+    # the compare view, the experiment list and one page per experiment
+    shots = [png, tmp_path / "ui_experiments.png"]
+    shots += [tmp_path / f"ui_{e}.png" for e in EXPECTED]
+    assert report["screenshots"] == [str(p) for p in shots]
+    Image = pytest.importorskip("PIL.Image")
+    for p in shots:
+        assert p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+        assert p.stat().st_size > 20_000, p
+        with Image.open(p) as im:
+            assert im.size == (1400, 900)
+            colours = im.convert("RGB").getcolors(maxcolors=1 << 16)
+            assert colours is None or len(colours) > 50, f"{p} looks blank"
+    # the server's process group is gone
+    with pytest.raises(ProcessLookupError):
+        os.killpg(report["server_pid"], 0)
