@@ -60,6 +60,7 @@ def main(name: str) -> None:
     train_ds = CropDataset(folder, "train", setting.classes, augment=True, jitter_factor=pp.jitter_factor,
                            flip_probability=pp.flip_probability, seed=tp.seed)
     val_ds = CropDataset(folder, "val", setting.classes)
+    val_ds = val_ds if len(val_ds) else None  # tiny profiles can have an empty val split
     device = "cuda" if torch.cuda.is_available() else "cpu"
     tags = {"mcmr.setting": name, "mcmr.tables": ",".join(setting_tables().get(name, []))}
     with stage_run(setting_experiment().get(name, "other"), name, f"train@{name}", digest, tags=tags) as mlflow:

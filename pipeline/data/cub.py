@@ -1,0 +1,424 @@
+"""CUB-200-2011 with the CMR / U-CMR annotations -> a source collection (schema.py).
+
+Inputs (``annotations_root`` = ``.../UCMR_CUB_data/cub``, ``images_root`` =
+``.../CUB_200_2011``):
+
+- ``<annotations_root>/data/{split}_cub_cleaned.mat``, variable ``images``: struct
+  array with ``rel_path``, ``mask`` (H x W), ``class_id``, ``bbox.{x1,y1,x2,y2}``
+  (1-based inclusive MATLAB pixels), ``parts`` (3 x 15: x, y, visible; 1-based);
+- ``<annotations_root>/sfm/anno_{split}.mat``, variable ``sfm_anno``, same order:
+  ``scale``, ``trans`` (2,), ``rot`` (3 x 3): CMR's orthographic SfM camera
+  ``p = scale * (rot X)_{x,y} + trans`` in 1-based pixels, image y down;
+- images at ``<images_root>/images/<rel_path>``;
+- optional ``<images_root>/images.txt`` + ``attributes/image_attribute_labels.txt``
+  for the has_shape sub-type (attributes 219..232).
+
+**Frame.** CMR's ``alignSfmModel`` puts the SfM mean shape in a frame with +x
+towards the bird's anatomical left (``LLeg - RLeg``), +y towards the tail
+(``Tail - Crown``; "front along -Y") and +z = x cross y, up. Ours (ARCHITECTURE): x =
+symmetry-plane normal, y down, z front-back. Hence
+
+    X_ours = F @ X_sfm,   F = [[1, 0, 0], [0, 0, -1], [0, 1, 0]]   (det F = +1)
+
+(x = x_sfm, y = -z_sfm = down, z = y_sfm = towards the tail: the head is at -z and
+faces the identity camera). This is the same matrix as Pascal3D+'s CAD -> ours
+(:mod:`pipeline.data.pascal3d`), since CMR aligned both the same way.
+
+**Camera.** With ``X_sfm = F.T @ X_ours`` the SfM projection is
+``p = scale * (rot F.T X_ours)_{x,y} + trans``; our continuous pixel coordinate is
+``u = p - 0.5`` (the centre of 1-based column c is u = c - 0.5). So, in source pixels,
+
+    s = scale,   t = trans - 0.5,   R_ours = rot @ F.T,   q = matrix_to_quaternion(R_ours)
+
+which reprojects the SfM shape exactly onto the annotation; ``rot`` must be a proper
+rotation (CMR enforces det +1; det -1 is a :class:`DataError`).
+
+**Splits and filters** (official ``CUBDataset``): ``train`` and ``test`` as U-CMR;
+``val`` = ``val_size`` (325) indices drawn without replacement (sorted) from U-CMR's
+val split with ``numpy.random.default_rng(seed)`` (the official draws with the global
+numpy seed, so the exact set differs), or the whole val split if it is not larger.
+The draw is over record indices, before filtering. Empty masks are dropped (counted
+in ``meta.json["dropped"]["empty_mask"]``); if IoU(mask box, annotated box) < 0.5 the
+mask box replaces the annotated box (counted as ``bbox_replaced``).
+
+**Subcategory** = index 0..13 of the present has_shape attribute (ids 219..232,
+:data:`pipeline.data.schema.CUB_SHAPE_TYPES`) with the highest certainty (ties: the
+lowest id), -1 if none is present or the attribute files are absent.
+
+Outputs: ``manifest.parquet``, ``masks/gt/<id>.png`` (+ ``masks/gt/meta.json``),
+``keypoints.json`` (the 15 parts, continuous coordinates), ``meta.json``. Image paths
+are absolute (images are not copied). ``id`` = the image file stem.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+from collections import Counter
+from collections.abc import Iterable
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from pipeline.data.io import (
+    BadRecords,
+    DataError,
+    as_array,
+    as_float,
+    as_struct_list,
+    atomic_dir,
+    check_bbox,
+    check_camera,
+    collection_meta,
+    get_field,
+    has_field,
+    image_size,
+    load_mat,
+    manifest_frame,
+    matlab_box_to_continuous,
+    write_json,
+    write_manifest,
+    write_mask,
+)
+from pipeline.data.masks import apply_bbox_rule
+from pipeline.data.schema import FORMAT_VERSION, SPLITS
+from pipeline.geometry.quaternion import matrix_to_quaternion
+
+logger = logging.getLogger(__name__)
+
+# X_ours = SFM_TO_CANONICAL @ X_sfm (see the module docstring).
+SFM_TO_CANONICAL = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
+
+HAS_SHAPE_FIRST, HAS_SHAPE_LAST = 219, 232
+
+
+def parse_splits(split: str | Iterable[str], file) -> tuple[str, ...]:
+    """``"train"``, ``"train,val"``, ``"all"`` or a sequence -> a tuple of split names."""
+    names = split.split(",") if isinstance(split, str) else list(split)
+    names = [n.strip() for n in names if n.strip()]
+    if names == ["all"]:
+        return SPLITS
+    for n in names:
+        if n not in SPLITS:
+            raise DataError(
+                file,
+                None,
+                "split",
+                f"unknown split {n!r} (known: {list(SPLITS)} or 'all')",
+                reason="bad_argument",
+            )
+    if not names:
+        raise DataError(file, None, "split", "no split given", reason="bad_argument")
+    return tuple(dict.fromkeys(names))
+
+
+def sfm_to_camera(
+    scale: float, trans: np.ndarray, rot: np.ndarray
+) -> tuple[float, float, float, np.ndarray]:
+    """CMR SfM camera -> our source-pixel (s, tx, ty, q) (module docstring).
+
+    Args:
+        scale: SfM scale.
+        trans: (2,) SfM translation, 1-based pixels.
+        rot: (3, 3) SfM rotation (proper).
+
+    Returns:
+        (s, tx, ty, q) with q (4,) float64 unit quaternion (w, x, y, z).
+    """
+    R = np.asarray(rot, np.float64) @ SFM_TO_CANONICAL.T
+    q = matrix_to_quaternion(torch.from_numpy(R)).numpy()
+    return float(scale), float(trans[0]) - 0.5, float(trans[1]) - 0.5, q
+
+
+def read_has_shape(images_root: str | os.PathLike) -> dict[str, int] | None:
+    """rel_path -> has_shape index (0..13, -1 none present), or None without the files."""
+    import pandas as pd
+
+    root = Path(images_root)
+    images_txt = root / "images.txt"
+    labels_txt = root / "attributes" / "image_attribute_labels.txt"
+    if not images_txt.is_file() or not labels_txt.is_file():
+        return None
+    try:
+        ims = pd.read_csv(
+            images_txt, sep=r"\s+", header=None, names=["image_id", "rel_path"]
+        )
+        # a few lines of the official file have an extra column: read 6, keep 4
+        lab = pd.read_csv(
+            labels_txt,
+            sep=r"\s+",
+            header=None,
+            usecols=[0, 1, 2, 3],
+            names=["image_id", "attr", "present", "certainty", "time", "extra"],
+        )
+    except Exception as e:  # noqa: BLE001 (pandas parser errors vary)
+        raise DataError(
+            labels_txt,
+            None,
+            None,
+            f"unreadable attribute file ({type(e).__name__}: {e})",
+            reason="unreadable_file",
+        ) from None
+    lab = lab[
+        (lab.attr >= HAS_SHAPE_FIRST)
+        & (lab.attr <= HAS_SHAPE_LAST)
+        & (lab.present == 1)
+    ]
+    lab = lab.sort_values(
+        ["image_id", "certainty", "attr"], ascending=[True, False, True]
+    )
+    first = lab.drop_duplicates("image_id")
+    shape_of = dict(
+        zip(first.image_id.astype(int), (first.attr - HAS_SHAPE_FIRST).astype(int))
+    )
+    return {
+        str(p): int(shape_of.get(int(i), -1))
+        for i, p in zip(ims.image_id, ims.rel_path)
+    }
+
+
+def _parse_record(rec, sa, i: int, data_file: Path, sfm_file: Path, images_root: Path):
+    """One ``images(i)`` + ``sfm_anno(i)`` pair -> parsed fields (DataError if bad)."""
+    rel = get_field(rec, "rel_path", data_file, i)
+    if not isinstance(rel, str) or not rel:
+        raise DataError(
+            data_file,
+            i,
+            "rel_path",
+            f"expected a path string, got {rel!r}",
+            "bad_value",
+        )
+    label = f"{i} ({rel})"
+    img_path = images_root / "images" / rel
+    width, height = image_size(img_path, label)
+    mask = np.asarray(get_field(rec, "mask", data_file, label))
+    if mask.ndim != 2:
+        raise DataError(
+            data_file, label, "mask", f"expected an H x W mask, got {mask.shape}"
+        )
+    if mask.shape != (height, width):
+        raise DataError(
+            data_file,
+            label,
+            "mask",
+            f"mask is {mask.shape[1]}x{mask.shape[0]} (WxH) but image {img_path} "
+            f"is {width}x{height}",
+            reason="mask_size_mismatch",
+        )
+    bb = get_field(rec, "bbox", data_file, label)
+    corners = []
+    for k in ("x1", "y1", "x2", "y2"):
+        v = get_field(bb, k, data_file, label, "bbox.")
+        corners.append(as_float(v, data_file, label, f"bbox.{k}", reason="bad_bbox"))
+    box = check_bbox(
+        matlab_box_to_continuous(*corners), width, height, data_file, label
+    )
+    bad_cam = {"reason": "nonfinite_camera"}
+    scale = get_field(sa, "scale", sfm_file, label)
+    scale = as_float(scale, sfm_file, label, "scale", **bad_cam)
+    trans = get_field(sa, "trans", sfm_file, label)
+    trans = as_array(trans, (2,), sfm_file, label, "trans", **bad_cam)
+    rot = as_array(
+        get_field(sa, "rot", sfm_file, label), (3, 3), sfm_file, label, "rot", **bad_cam
+    )
+    if np.linalg.det(rot) <= 0:
+        raise DataError(
+            sfm_file,
+            label,
+            "rot",
+            f"not a proper rotation (det {np.linalg.det(rot):.3f})",
+            reason="bad_rotation",
+        )
+    camera = sfm_to_camera(scale, trans, rot)
+    check_camera([*camera[:3], *camera[3]], sfm_file, label, "scale/trans/rot")
+    parts = None
+    if has_field(rec, "parts"):
+        parts = get_field(rec, "parts", data_file, label)
+        parts = as_array(parts, (3, -1), data_file, label, "parts")
+    return {
+        "id": Path(rel).stem,
+        "rel": rel,
+        "label": label,
+        "image": img_path,
+        "size": (width, height),
+        "mask": mask,
+        "box": box,
+        "camera": camera,
+        "rot": rot,
+        "parts": parts,
+    }
+
+
+def import_cub(
+    images_root: str | os.PathLike,
+    annotations_root: str | os.PathLike,
+    split: str | Iterable[str],
+    out_dir: str | os.PathLike,
+    on_bad_record: str = "error",
+    *,
+    val_size: int = 325,
+    seed: int = 0,
+    category: str = "bird",
+    progress: bool = False,
+) -> dict:
+    """Import CUB-200-2011 (CMR / U-CMR annotations) as a source collection.
+
+    Args:
+        images_root: the ``CUB_200_2011`` folder (``images/``, optional attributes).
+        annotations_root: U-CMR's ``cub`` folder (``data/``, ``sfm/``).
+        split: ``train``, ``val``, ``test``, a comma list or ``all``.
+        out_dir: the collection folder, replaced atomically.
+        on_bad_record: ``error`` (raise :class:`DataError`) or ``skip`` (count, log).
+        val_size: size of the seeded validation draw (official 325).
+        seed: seed of the validation draw.
+        category: the category name written to the manifest.
+        progress: show a tqdm bar.
+
+    Returns:
+        The collection's ``meta.json`` dict.
+
+    Raises:
+        DataError: bad input, naming file, record and field (unless skipped).
+    """
+    from tqdm import tqdm
+
+    images_root, ann = Path(images_root), Path(annotations_root)
+    splits = parse_splits(split, ann)
+    bad = BadRecords(on_bad_record, "import cub")
+    shapes = read_has_shape(images_root)
+    rows: list[dict] = []
+    keypoints: dict[str, list] = {}
+    dropped: Counter[str] = Counter()
+    replaced = 0
+    seen: dict[str, str] = {}
+    r_yy = []
+
+    with atomic_dir(out_dir) as tmp:
+        mdir = tmp / "masks" / "gt"
+        mdir.mkdir(parents=True)
+        for sp in splits:
+            data_file = ann / "data" / f"{sp}_cub_cleaned.mat"
+            sfm_file = ann / "sfm" / f"anno_{sp}.mat"
+            images = as_struct_list(load_mat(data_file, "images"))
+            sfm = as_struct_list(load_mat(sfm_file, "sfm_anno"))
+            if len(images) != len(sfm):
+                raise DataError(
+                    sfm_file,
+                    None,
+                    "sfm_anno",
+                    f"{len(sfm)} SfM records but {len(images)} images in {data_file}",
+                    reason="length_mismatch",
+                )
+            idx = np.arange(len(images))
+            if sp == "val" and len(images) > val_size:
+                idx = np.sort(
+                    np.random.default_rng(seed).choice(
+                        len(images), size=val_size, replace=False
+                    )
+                )
+            for i in tqdm(idx.tolist(), desc=f"cub {sp}", disable=not progress):
+                try:
+                    r = _parse_record(
+                        images[i], sfm[i], i, data_file, sfm_file, images_root
+                    )
+                    if r["id"] in seen:
+                        raise DataError(
+                            data_file,
+                            r["label"],
+                            "rel_path",
+                            f"duplicate id {r['id']!r} (also in {seen[r['id']]})",
+                            reason="duplicate_id",
+                        )
+                except DataError as err:
+                    bad(err)
+                    continue
+                rid, rel, img_path, mask, box = (
+                    r["id"], r["rel"], r["image"], r["mask"], r["box"]
+                )  # fmt: skip
+                width, height = r["size"]
+                s, tx, ty, q = r["camera"]
+                parts, rot = r["parts"], r["rot"]
+                mask = mask > 0
+                if not mask.any():
+                    dropped["empty_mask"] += 1
+                    continue
+                box, was_replaced = apply_bbox_rule(box, mask)
+                replaced += int(was_replaced)
+                seen[rid] = str(data_file)
+                write_mask(mdir / f"{rid}.png", mask)
+                if parts is not None:
+                    keypoints[rid] = [
+                        [float(x) - 0.5, float(y) - 0.5, float(v > 0)]
+                        for x, y, v in parts.T
+                    ]
+                r_yy.append(float((rot @ SFM_TO_CANONICAL.T)[1, 1]))
+                rows.append(
+                    {
+                        "id": rid,
+                        "image": str(img_path.resolve()),
+                        "width": width,
+                        "height": height,
+                        "category": category,
+                        "subcategory": -1 if shapes is None else shapes.get(rel, -1),
+                        "split": sp,
+                        "bbox_x0": box[0],
+                        "bbox_y0": box[1],
+                        "bbox_x1": box[2],
+                        "bbox_y1": box[3],
+                        "cam_s": s,
+                        "cam_tx": tx,
+                        "cam_ty": ty,
+                        "cam_qw": q[0],
+                        "cam_qx": q[1],
+                        "cam_qy": q[2],
+                        "cam_qz": q[3],
+                        "shape_id": "",
+                        "truncated": False,
+                        "occluded": False,
+                        "difficult": False,
+                    }
+                )
+
+        df = manifest_frame(rows)
+        meta = collection_meta(
+            df,
+            importer="cub",
+            images_root=str(images_root),
+            annotations_root=str(ann),
+            splits=list(splits),
+            val_size=val_size,
+            seed=seed,
+            frame="X_ours = F X_sfm, F = [[1,0,0],[0,0,-1],[0,1,0]]; s = scale, t = trans - 0.5, R = rot F^T",
+            subcategory="has_shape index (attributes 219-232)"
+            if shapes is not None
+            else "-1 (no attribute files)",
+            dropped=dict(dropped),
+            bbox_replaced=replaced,
+            # > 0 when the canonical "down" axis points down the image on average (upright birds)
+            diagnostics={"mean_R_yy": float(np.mean(r_yy)) if r_yy else None},
+            **bad.summary(),
+        )
+        write_manifest(tmp / "manifest.parquet", df)
+        write_json(
+            mdir / "meta.json",
+            {
+                "format_version": FORMAT_VERSION,
+                "source": "gt",
+                "fmt": "png",
+                "written": len(df),
+                "dropped": {},
+                "dropped_ids": {},
+                "skipped_ids": [],
+                "origin": "CUB .mat masks",
+            },
+        )
+        write_json(tmp / "keypoints.json", keypoints)
+        write_json(tmp / "meta.json", meta)
+    logger.info(
+        "import cub: %d objects, dropped %s, skipped %d",
+        len(df),
+        dict(dropped),
+        bad.total,
+    )
+    return meta
