@@ -8,11 +8,11 @@ stride-2 conv 256 x H/64 x W/64 (4 x 4 at 256 px, 1 x 1 at 64 px).
 from __future__ import annotations
 
 from pathlib import Path
-from typing import NamedTuple, Optional
+from typing import NamedTuple
 
 import torch
-import torch.nn as nn
 import torchvision
+from torch import nn
 
 from pipeline.geometry.checks import check_shape
 
@@ -32,7 +32,7 @@ class EncoderOutput(NamedTuple):
 
 
 def net_init_(module: nn.Module, std: float = 0.02) -> None:
-    """Official ``net_init``: conv/linear weights N(0, std), bias 0; BN weight 1, bias 0.
+    """Official ``net_init``: conv/linear weights N(0, std), bias 0; BN weights 1, 0.
 
     Args:
         module: initialised in place (recursively).
@@ -61,7 +61,9 @@ def feature_size(image_size: int) -> int:
         ValueError: for sizes the trunk + extra conv cannot map to >= 1 x 1 exactly.
     """
     if image_size < 64 or image_size % 64:
-        raise ValueError(f"image_size must be a positive multiple of 64, got {image_size}")
+        raise ValueError(
+            f"image_size must be a positive multiple of 64, got {image_size}"
+        )
     return image_size // 64
 
 
@@ -79,14 +81,19 @@ class Encoder(nn.Module):
     """
 
     def __init__(
-        self, image_size: int = 256, nz_feat: int = 256, imagenet_weights: Optional[str] = None
+        self,
+        image_size: int = 256,
+        nz_feat: int = 256,
+        imagenet_weights: str | None = None,
     ) -> None:
         super().__init__()
         self.image_size = image_size
         self.feat_hw = feature_size(image_size)
         self.resnet = torchvision.models.resnet18(weights=None)
         if imagenet_weights is not None:
-            state = torch.load(Path(imagenet_weights), map_location="cpu", weights_only=True)
+            state = torch.load(
+                Path(imagenet_weights), map_location="cpu", weights_only=True
+            )
             self.resnet.load_state_dict(state)
         self.conv = nn.Sequential(
             nn.Conv2d(512, TEX_FEAT_CHANNELS, kernel_size=4, stride=2, padding=1),
@@ -99,6 +106,10 @@ class Encoder(nn.Module):
             nn.LeakyReLU(0.2, inplace=True),
         )
         net_init_(self.conv)  # official: net_init on the extra conv (and the decoder)
+        # The ResNet fc never sees a gradient (as official); freezing it changes nothing
+        # numerically and lets DistributedDataParallel run without searching for
+        # unused parameters.
+        self.resnet.fc.requires_grad_(False)
 
     def forward(self, x: torch.Tensor) -> EncoderOutput:
         """Encode a batch of ImageNet-normalised images.

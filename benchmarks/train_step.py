@@ -1,0 +1,203 @@
+"""Benchmark: one full MCMR training step vs a torchvision ResNet-18 SGD step.
+
+Usage::
+
+    OMP_NUM_THREADS=1 python benchmarks/train_step.py        # 64 and 128 px, CPU
+    python benchmarks/train_step.py --device cuda --size 256           # on a GPU
+    python benchmarks/train_step.py --sizes 64 --batch 16 --repeats 5 --threads 2
+
+The MCMR step is what ``pipeline.train.fit`` does per batch: forward (paper widths,
+S meanshapes, level 3 or 4 mesh), soft render with the GT camera and the symmetry
+trick, every loss term, backward, Adam. The baseline is ResNet-18 (``weights=None``),
+cross-entropy, SGD with momentum, at the same batch and resolution, measured in the
+same process, alternating. The perceptual term is off unless ``--vgg-weights`` is
+given (as in training); ``--percept-timing`` times it with an *untrained* VGG16,
+only to measure its cost (never used for training). Prints the median step times,
+the ratio (goal <= 3.0), images/s, peak memory (CUDA: max allocated; CPU: peak RSS
+of the process) and the thread count.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import resource
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import torch
+import torchvision
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from pipeline.geometry.quaternion import quaternion_from_euler
+from pipeline.losses import MCMRCriterion
+from pipeline.model.mcmr import MCMR
+from pipeline.train import build_optimizer
+
+P3D_WEIGHTS = {
+    "mask": 100.0,
+    "smooth_shape": 6.0,
+    "smooth_deform": 1.8,
+    "deform": 0.05,
+    "pose": 20.0,
+    "pose_reg": 2.0,
+    "color": 0.03,
+    "style": 0.05,
+    "percept": 0.8,
+}
+
+
+def _sync(device: torch.device) -> None:
+    if device.type == "cuda":
+        torch.cuda.synchronize(device)
+
+
+def _batch(n: int, size: int, device: torch.device):
+    g = torch.Generator().manual_seed(0)
+    yy, xx = torch.meshgrid(
+        torch.linspace(-1, 1, size), torch.linspace(-1, 1, size), indexing="ij"
+    )
+    mask = (
+        ((xx / 0.7) ** 2 + (yy / 0.45) ** 2 < 1).float()[None, None].repeat(n, 1, 1, 1)
+    )
+    image = torch.rand(n, 3, size, size, generator=g) * mask
+    az = torch.rand(n, generator=g) * 2 * math.pi
+    q = quaternion_from_euler(az, torch.full((n,), 0.3), torch.zeros(n))
+    cam = torch.cat([torch.full((n, 1), 1.8), torch.zeros(n, 2), q], dim=1)
+    return image.to(device), mask.to(device), cam.to(device)
+
+
+def _percept_random_vgg(criterion: MCMRCriterion) -> None:
+    import lpips
+
+    net = lpips.LPIPS(net="vgg", pretrained=True, pnet_rand=True, verbose=False).eval()
+    for p in net.parameters():
+        p.requires_grad_(False)
+    criterion.lpips = net  # timing only: an untrained backbone, never used to train
+
+
+def time_steps(fn, device, repeats: int, warmup: int) -> list[float]:
+    out = []
+    for i in range(warmup + repeats):
+        _sync(device)
+        t0 = time.perf_counter()
+        fn()
+        _sync(device)
+        if i >= warmup:
+            out.append(time.perf_counter() - t0)
+    return out
+
+
+def bench(size: int, args, device: torch.device) -> dict:
+    n = args.batch
+    image, mask, cam = _batch(n, size, device)
+    torch.manual_seed(0)
+    model = MCMR(num_meanshapes=args.meanshapes, image_size=size).to(device)
+    if args.level == 4:
+        model.subdivide_()
+    criterion = MCMRCriterion(size, P3D_WEIGHTS, args.vgg_weights).to(device)
+    if args.percept_timing and criterion.lpips is None:
+        _percept_random_vgg(criterion)
+        criterion.to(device)
+    opt = build_optimizer(model, 1e-4)  # as pipeline.train
+    model.train()
+    amp = args.amp_bf16 and device.type == "cuda"
+
+    def mcmr_step():
+        flip = torch.rand(n) < 0.5
+        with torch.autocast("cuda", dtype=torch.bfloat16, enabled=amp):
+            pred = model(image)
+        out = criterion(pred, model.faces, model.sphere_verts, image, mask, cam, flip)
+        opt.zero_grad(set_to_none=True)
+        out.total.backward()
+        opt.step()
+
+    resnet = torchvision.models.resnet18(weights=None).to(device).train()
+    sgd = torch.optim.SGD(resnet.parameters(), lr=0.01, momentum=0.9)
+    labels = torch.randint(
+        0, 1000, (n,), generator=torch.Generator().manual_seed(0)
+    ).to(device)
+    xent = torch.nn.CrossEntropyLoss()
+
+    def resnet_step():
+        sgd.zero_grad(set_to_none=True)
+        xent(resnet(image), labels).backward()
+        sgd.step()
+
+    if device.type == "cuda":
+        torch.cuda.reset_peak_memory_stats(device)
+    t_mcmr, t_res = [], []
+    for _ in range(args.rounds):  # alternate so both see the same machine load
+        t_mcmr += time_steps(mcmr_step, device, args.repeats, args.warmup)
+        t_res += time_steps(resnet_step, device, args.repeats, args.warmup)
+    m, r = statistics.median(t_mcmr), statistics.median(t_res)
+    if device.type == "cuda":
+        peak = torch.cuda.max_memory_allocated(device) / 2**20
+        peak_kind = "CUDA max allocated"
+    else:
+        peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+        peak_kind = "process peak RSS"
+    return {
+        "size": size,
+        "batch": n,
+        "mcmr_s": m,
+        "resnet_s": r,
+        "ratio": m / r,
+        "mcmr_img_s": n / m,
+        "resnet_img_s": n / r,
+        "peak_mib": peak,
+        "peak_kind": peak_kind,
+        "percept": criterion.lpips is not None,
+    }
+
+
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--device", default="cpu")
+    ap.add_argument(
+        "--size", type=int, default=None, help="one size (overrides --sizes)"
+    )
+    ap.add_argument("--sizes", type=int, nargs="+", default=[64, 128])
+    ap.add_argument("--batch", type=int, default=16)
+    ap.add_argument("--meanshapes", type=int, default=1)
+    ap.add_argument("--level", type=int, default=3, choices=[3, 4])
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--warmup", type=int, default=1)
+    ap.add_argument("--rounds", type=int, default=1)
+    ap.add_argument("--threads", type=int, default=None, help="torch.set_num_threads")
+    ap.add_argument("--vgg-weights", default=None, help="local VGG16 weights: LPIPS on")
+    ap.add_argument(
+        "--percept-timing",
+        action="store_true",
+        help="time LPIPS with an untrained VGG16 (cost only)",
+    )
+    ap.add_argument("--amp-bf16", action="store_true")
+    args = ap.parse_args(argv)
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    device = torch.device(args.device)
+    sizes = [args.size] if args.size else args.sizes
+    cuda_name = torch.cuda.get_device_name(device) if device.type == "cuda" else ""
+    print(
+        f"torch {torch.__version__}, device {device} {cuda_name}, "
+        f"threads {torch.get_num_threads()}, batch {args.batch}, S {args.meanshapes}, "
+        f"level {args.level}, repeats {args.repeats} x {args.rounds} (median)"
+    )
+    for size in sizes:
+        r = bench(size, args, device)
+        mcmr_ms, res_ms = r["mcmr_s"] * 1e3, r["resnet_s"] * 1e3
+        print(
+            f"{r['size']:4d} px: MCMR step {mcmr_ms:8.1f} ms "
+            f"({r['mcmr_img_s']:6.1f} img/s) | ResNet-18 SGD step {res_ms:8.1f} ms "
+            f"({r['resnet_img_s']:6.1f} img/s) | ratio {r['ratio']:.2f} (goal <= 3) | "
+            f"percept {'on' if r['percept'] else 'off'} | "
+            f"peak {r['peak_mib']:.0f} MiB ({r['peak_kind']})",
+            flush=True,
+        )
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,232 @@
+"""Training checkpoints: atomic save, versioned load, and model rebuild.
+
+A checkpoint is a plain dict of tensors and primitive containers, so it loads with
+``torch.load(weights_only=True)``:
+
+- ``format_version`` (int, :data:`FORMAT_VERSION`), ``epoch`` (completed epochs),
+  ``step`` (optimizer steps so far), ``level`` (current icosphere level) and
+  ``start_level``;
+- ``model`` (state dict), ``optimizer`` (state dict or None), ``model_config``
+  (:class:`pipeline.model.MCMRConfig` as a dict);
+- ``rng``: torch / numpy / random / DataLoader-generator (/ CUDA) states, numpy and
+  ``random`` converted to tensors;
+- ``params`` (the resolved params dict given by the caller), ``history`` (per-epoch
+  metrics), ``extra`` (any further primitive data).
+"""
+
+from __future__ import annotations
+
+import os
+import random
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from pipeline.model.mcmr import MCMR, MCMRConfig
+
+FORMAT_VERSION = 1
+
+
+class CheckpointFormatError(ValueError):
+    """A checkpoint written by another format version, or not a checkpoint at all."""
+
+
+def rng_state(generator: torch.Generator | None = None) -> dict[str, Any]:
+    """Every RNG state that training uses, as tensors / primitives.
+
+    Args:
+        generator: the DataLoader generator, if any.
+
+    Returns:
+        ``{"torch", "numpy", "random", "generator", "cuda"}`` (the last two may be
+        None).
+    """
+    _, keys, pos, has_gauss, cached = np.random.get_state()
+    version, internal, gauss_next = random.getstate()
+    cuda = None
+    if torch.cuda.is_available() and torch.cuda.is_initialized():
+        cuda = list(torch.cuda.get_rng_state_all())
+    return {
+        "torch": torch.get_rng_state(),
+        "numpy": {
+            "keys": torch.from_numpy(np.asarray(keys, dtype=np.int64)),
+            "pos": int(pos),
+            "has_gauss": int(has_gauss),
+            "cached_gaussian": float(cached),
+        },
+        "random": {
+            "version": int(version),
+            "internal": torch.tensor(internal, dtype=torch.int64),
+            "gauss_next": gauss_next,
+        },
+        "generator": None if generator is None else generator.get_state(),
+        "cuda": cuda,
+    }
+
+
+def set_rng_state(
+    state: dict[str, Any], generator: torch.Generator | None = None
+) -> None:
+    """Restore what :func:`rng_state` returned.
+
+    Args:
+        state: the dict.
+        generator: the DataLoader generator to restore, if any.
+    """
+    torch.set_rng_state(state["torch"])
+    npst = state["numpy"]
+    np.random.set_state(
+        (
+            "MT19937",
+            npst["keys"].numpy().astype(np.uint32),
+            npst["pos"],
+            npst["has_gauss"],
+            npst["cached_gaussian"],
+        )
+    )
+    rs = state["random"]
+    random.setstate(
+        (
+            rs["version"],
+            tuple(int(x) for x in rs["internal"].tolist()),
+            rs["gauss_next"],
+        )
+    )
+    if generator is not None and state.get("generator") is not None:
+        generator.set_state(state["generator"])
+    if state.get("cuda") is not None and torch.cuda.is_available():
+        torch.cuda.set_rng_state_all(state["cuda"])
+
+
+def _unwrap(model: torch.nn.Module) -> torch.nn.Module:
+    return model.module if hasattr(model, "module") else model
+
+
+def save_checkpoint(
+    path: str | Path,
+    model: torch.nn.Module,
+    optimizer: torch.optim.Optimizer | None = None,
+    *,
+    epoch: int,
+    step: int,
+    params: dict[str, Any] | None = None,
+    rng: dict[str, Any] | None = None,
+    history: list[dict[str, Any]] | None = None,
+    extra: dict[str, Any] | None = None,
+) -> Path:
+    """Write a checkpoint atomically (temporary file + ``os.replace``).
+
+    Args:
+        path: destination file.
+        model: the :class:`MCMR` (or a DDP wrapper of it).
+        optimizer: optional optimizer whose state is stored.
+        epoch: completed epochs.
+        step: optimizer steps so far.
+        params: the resolved params dict (primitives only).
+        rng: from :func:`rng_state`; default: the current global states.
+        history: per-epoch metric dicts.
+        extra: any further primitive data.
+
+    Returns:
+        ``path``.
+    """
+    net = _unwrap(model)
+    if not isinstance(net, MCMR):
+        raise TypeError(
+            f"save_checkpoint: expected an MCMR model, got {type(net).__name__}"
+        )
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    blob = {
+        "format_version": FORMAT_VERSION,
+        "epoch": int(epoch),
+        "step": int(step),
+        "level": int(net.level),
+        "start_level": int(net.config.ico_level),
+        "model": net.state_dict(),
+        "optimizer": None if optimizer is None else optimizer.state_dict(),
+        "model_config": net.config.to_dict(),
+        "rng": rng if rng is not None else rng_state(),
+        "params": params,
+        "history": list(history or []),
+        "extra": dict(extra or {}),
+    }
+    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
+    try:
+        with open(tmp, "wb") as fh:
+            torch.save(blob, fh)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+    return path
+
+
+def load_checkpoint(path: str | Path, map_location: Any = "cpu") -> dict[str, Any]:
+    """Load and version-check a checkpoint (``weights_only=True``).
+
+    Args:
+        path: the file.
+        map_location: as for ``torch.load``.
+
+    Returns:
+        The checkpoint dict (see the module docstring).
+
+    Raises:
+        FileNotFoundError: no such file.
+        CheckpointFormatError: not a checkpoint, or another ``format_version``.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"no checkpoint at {path}")
+    blob = torch.load(path, map_location=map_location, weights_only=True)
+    if not isinstance(blob, dict) or "format_version" not in blob:
+        raise CheckpointFormatError(
+            f"{path}: not an MCMR checkpoint (no format_version)"
+        )
+    if blob["format_version"] != FORMAT_VERSION:
+        raise CheckpointFormatError(
+            f"{path}: checkpoint format_version {blob['format_version']} is not "
+            f"supported (this code reads version {FORMAT_VERSION}); retrain, or load "
+            "it with a matching release"
+        )
+    return blob
+
+
+def build_model(blob: dict[str, Any], device: Any = "cpu") -> MCMR:
+    """The :class:`MCMR` of a loaded checkpoint, subdivisions replayed, weights loaded.
+
+    Args:
+        blob: from :func:`load_checkpoint`.
+        device: target device.
+
+    Returns:
+        The model, in eval mode.
+    """
+    cfg = dict(blob["model_config"])
+    cfg["imagenet_weights"] = None  # the state dict below overwrites the trunk anyway
+    model = MCMR(MCMRConfig(**cfg))
+    while model.level < blob["level"]:
+        model.subdivide_()
+    model.load_state_dict(blob["model"], strict=True)
+    return model.to(device).eval()
+
+
+def load_model(
+    path: str | Path, device: Any = "cpu"
+) -> tuple[MCMR, dict[str, Any] | None]:
+    """Rebuild the trained model from a checkpoint file alone.
+
+    Args:
+        path: checkpoint written by :func:`save_checkpoint`.
+        device: target device.
+
+    Returns:
+        (model in eval mode, the resolved params dict stored with it).
+    """
+    blob = load_checkpoint(path)
+    return build_model(blob, device), blob.get("params")

@@ -1,0 +1,179 @@
+"""Training loop: smoke run, checkpoints, bit-for-bit resume after SIGKILL, NaN, DDP."""
+
+import json
+import multiprocessing
+import os
+import signal
+import socket
+import sys
+import threading
+from pathlib import Path
+
+import pytest
+import torch
+
+from pipeline.checkpoint import (
+    FORMAT_VERSION,
+    CheckpointFormatError,
+    load_checkpoint,
+    load_model,
+)
+from pipeline.losses import NonFiniteLossError
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _train_worker import run
+
+# Child processes are forked when this process has no other threads (no second torch
+# import: the suite stays fast; torch runs on one thread), spawned otherwise.
+# `tests/_train_worker.py` runs the same code under torchrun by hand:
+#   torchrun --standalone --nproc_per_node=2 tests/_train_worker.py OUT
+
+
+def _start_method() -> str:
+    return "fork" if threading.active_count() == 1 else "spawn"
+
+
+def _killed_run(out_dir, epochs, kill):
+    run(out_dir, epochs=epochs, kill=kill)
+
+
+def _ddp_rank(rank, out_dir, port):
+    os.environ.update(
+        WORLD_SIZE="2",
+        RANK=str(rank),
+        LOCAL_RANK=str(rank),
+        MASTER_ADDR="127.0.0.1",
+        MASTER_PORT=str(port),
+    )
+    res = run(out_dir, epochs=2, batch_size=4, n_train=8)
+    torch.save(res.model.state_dict(), Path(out_dir) / f"final_rank{rank}.pt")
+
+
+def _free_port():
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return sock.getsockname()[1]
+
+
+def _same_state(a: dict, b: dict) -> bool:
+    return a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+
+
+def test_two_iteration_smoke(tmp_path):
+    logged, files = [], []
+    res = run(
+        tmp_path,
+        epochs=2,
+        steps=1,
+        subdivision=(3, 4),
+        artifacts_every=1,
+        log_metrics=lambda m, e: logged.append((e, m)),
+        log_artifact=files.append,
+    )
+    assert (
+        res.steps == 2 and res.epochs == 2 and res.level == 4
+    )  # subdivided at epoch 1
+    hist = json.loads((tmp_path / "history.json").read_text())
+    assert [h["epoch"] for h in hist] == [1, 2]
+    assert [h["level"] for h in hist] == [3, 4]
+    assert hist[0]["lr"] == pytest.approx(1e-4) and hist[1]["lr"] == pytest.approx(1e-5)
+    for key in (
+        "train/mask",
+        "train/pose",
+        "train/total",
+        "train/mask_iou",
+        "val/mask_iou",
+    ):
+        assert key in hist[1] and hist[1][key] == hist[1][key]  # present, not NaN
+    assert hist[1]["percept_enabled"] is False
+    assert (tmp_path / "history.csv").read_text().startswith("epoch,")
+    assert [e for e, _ in logged] == [1, 2] and "train/total" in logged[0][1]
+    assert {p.suffix for p in files} == {".obj", ".png"} and all(
+        p.is_file() for p in files
+    )
+    assert sum(p.suffix == ".obj" for p in files) == 4  # 2 meanshapes x 2 epochs
+    # the checkpoint alone rebuilds the model (subdivision replayed)
+    model, params = load_model(res.checkpoint)
+    assert params == {"test": True, "epochs": 2} and model.level == 4
+    x = torch.rand(2, 3, 64, 64)
+    with torch.no_grad():
+        a, b = model(x), res.model.eval()(x)
+    assert torch.equal(a.verts, b.verts) and torch.equal(a.texture, b.texture)
+    blob = torch.load(res.checkpoint, weights_only=True)
+    assert (
+        blob["format_version"] == FORMAT_VERSION
+        and blob["epoch"] == 2
+        and blob["step"] == 2
+    )
+    assert set(blob["rng"]) >= {"torch", "numpy", "random", "generator"}
+
+
+def test_checkpoint_version_and_config_mismatch(tmp_path):
+    res = run(tmp_path / "a", epochs=1, steps=1, meanshapes=1)
+    blob = load_checkpoint(res.checkpoint)
+    blob["format_version"] = FORMAT_VERSION + 1
+    torch.save(blob, tmp_path / "old.pt")
+    with pytest.raises(
+        CheckpointFormatError, match=f"format_version {FORMAT_VERSION + 1}"
+    ):
+        load_checkpoint(tmp_path / "old.pt")
+    torch.save({"model": {}}, tmp_path / "junk.pt")
+    with pytest.raises(CheckpointFormatError, match="not an MCMR checkpoint"):
+        load_model(tmp_path / "junk.pt")
+    with pytest.raises(ValueError, match="resume=False"):  # another meanshape count
+        run(tmp_path / "a", epochs=2, steps=1, meanshapes=3)
+
+
+def test_resume_after_sigkill_is_bit_identical(tmp_path):
+    # Reference: 3 uninterrupted epochs (subdivision at the start of epoch index 2).
+    ref = run(tmp_path / "ref", epochs=3)
+    # Killed by SIGKILL in the middle of epoch index 2 (after 1 of its 2 steps and
+    # the in-memory subdivision), then resumed from the epoch-2 checkpoint.
+    out = tmp_path / "killed"
+    ctx = multiprocessing.get_context(_start_method())
+    proc = ctx.Process(target=_killed_run, args=(out, 3, (2, 3)))
+    proc.start()
+    proc.join(300)
+    assert proc.exitcode == -signal.SIGKILL
+    blob = load_checkpoint(out / "checkpoint.pt")
+    assert blob["epoch"] == 2 and blob["level"] == 3
+    res = run(out, epochs=3)
+    assert res.resumed_from == 2 and res.level == 4
+    assert _same_state(res.model.state_dict(), ref.model.state_dict())
+    final = load_checkpoint(out / "checkpoint.pt")
+    assert (
+        final["step"]
+        == load_checkpoint(tmp_path / "ref" / "checkpoint.pt")["step"]
+        == 6
+    )
+    assert [h["epoch"] for h in final["history"]] == [1, 2, 3]
+
+
+def test_non_finite_loss_raises_and_keeps_last_checkpoint(tmp_path):
+    with pytest.raises(NonFiniteLossError, match=r"at step 1") as e:
+        run(tmp_path, epochs=2, steps=1, meanshapes=1, bad=(1, "cam"))
+    assert e.value.step == 1 and "pose" in e.value.terms and "mask" in e.value.terms
+    blob = load_checkpoint(tmp_path / "checkpoint.pt")
+    assert blob["epoch"] == 1 and blob["step"] == 1
+    with pytest.raises(NonFiniteLossError, match="'mask'"):  # NaN image: every term
+        run(tmp_path / "nan", epochs=1, steps=1, meanshapes=1, bad=(0, "image"))
+    assert not (tmp_path / "nan" / "checkpoint.pt").exists()
+
+
+def test_ddp_two_gloo_ranks_stay_in_sync(tmp_path):
+    out = tmp_path / "ddp"
+    torch.multiprocessing.start_processes(
+        _ddp_rank,
+        args=(out, _free_port()),
+        nprocs=2,
+        join=True,
+        start_method=_start_method(),
+    )
+    a = torch.load(out / "final_rank0.pt", weights_only=True)
+    b = torch.load(out / "final_rank1.pt", weights_only=True)
+    assert _same_state(a, b)
+    blob = load_checkpoint(out / "checkpoint.pt")
+    # global batch 4 = 2 per rank, 8 samples = 4 per rank: 2 steps per epoch
+    assert blob["epoch"] == 2 and blob["step"] == 4
+    assert _same_state(blob["model"], a)
+    assert len(json.loads((out / "history.json").read_text())) == 2
