@@ -17,6 +17,7 @@ stages:
         - pipeline/data/synth_shapes.py
         - pipeline/data/synth_birds.py
         - pipeline/data/synth_texture.py
+        - pipeline/data/synth_parts.py
         - pipeline/render
         - pipeline/geometry
       params: [profile, profiles, data.source, data.synth]

@@ -5,8 +5,8 @@ profile: cpu
 # Dotted overrides applied on top of the sections below. A profile scales sizes, never the graph.
 profiles:
   tiny:        # CI smoke: the whole graph on a tiny subset, a few steps per setting
-    data.synth.p3d_per_subtype: 3
-    data.synth.cub_per_shape_type: 3
+    data.synth.p3d_per_subtype: 5
+    data.synth.cub_per_shape_type: 5
     data.synth.image_height: 96
     data.synth.image_width: 128
     preprocess.image_size: 64

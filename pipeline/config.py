@@ -36,8 +36,8 @@ class SynthParams:
     seed: int = 0
     image_height: int = 192  # source scene images, before cropping
     image_width: int = 256
-    p3d_per_subtype: int = 20  # instances per Pascal-like CAD sub-type and split "train"
-    cub_per_shape_type: int = 60  # bird instances per has_shape type, split "train"
+    p3d_per_subtype: int = 24  # instances per Pascal-like CAD sub-type, all splits together
+    cub_per_shape_type: int = 40  # bird instances per has_shape type, all splits together
     val_fraction: float = 0.1
     test_fraction: float = 0.2
     coarse_mask_resolution: int = 28  # the Mask R-CNN-like mask head resolution
