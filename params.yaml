@@ -22,6 +22,8 @@ profiles:
     preprocess.image_size: 256
     train.epochs: 500
     train.max_steps_per_epoch: 0
+    train.lr: 1.0e-4
+    train.lr_after_subdivision: 1.0e-5
     train.num_workers: 4
     train.artifacts_every_epochs: 20
     eval.latency_repeats: 100
@@ -75,8 +77,10 @@ loss:
 train:
   epochs: 12
   batch_size: 16
-  lr: 1.0e-4
-  lr_after_subdivision: 1.0e-5
+  # Paper: 1e-4 then 1e-5 over ~150k steps (the paper profile). Adam moves a meanshape vertex
+  # by about lr per step, so the cpu profile's few hundred steps need 10x the rate.
+  lr: 1.0e-3
+  lr_after_subdivision: 1.0e-4
   subdivide_at: 0.7          # paper: epoch 350 of 500
   seed: 1234
   deterministic: true

@@ -81,8 +81,9 @@ def cot_laplacian(verts: torch.Tensor, faces: torch.Tensor) -> torch.Tensor:
 
     Returns:
         Same shape as ``verts``: ``sum_j w_ij v_j / sum_j w_ij - v_i`` with
-        ``w_ij = cot(alpha_ij) + cot(beta_ij)`` (rows whose weights sum to 0 give
-        ``-v_i``, as PyTorch3D's ``cot`` smoothing).
+        ``w_ij = cot(alpha_ij) + cot(beta_ij)``; rows whose weights sum to 0
+        give ``-v_i`` (PyTorch3D's ``cot`` smoothing differs only for rows with
+        a negative weight sum, which it does not invert).
     """
     check_shape(faces, "F 3", "faces")
     x = _as_batch(verts)

@@ -39,7 +39,9 @@ def sphere_uv(points: torch.Tensor) -> torch.Tensor:
     return torch.stack([u, v], dim=-1)
 
 
-def bary_to_sphere_uv(bary: torch.Tensor, face_sphere_verts: torch.Tensor) -> torch.Tensor:
+def bary_to_sphere_uv(
+    bary: torch.Tensor, face_sphere_verts: torch.Tensor
+) -> torch.Tensor:
     """UV of the reference-sphere point with given barycentrics in a face.
 
     Args:

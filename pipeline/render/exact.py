@@ -1,0 +1,141 @@
+"""Exact (hard, z-buffered) rasterizer: ground truth, synthetic data, tests.
+
+Same conventions and call as :func:`pipeline.render.soft_rasterize`: a pixel is
+covered by a face when its centre lies inside or on the projected triangle
+(double-sided), the nearest face (smallest z, linearly interpolated) wins, ties
+go to the larger batched face index. Vectorised over sparse (pixel, face) pairs
+(scanline enumeration, see ``face_pixel_pairs``); not differentiable.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import torch
+
+from pipeline.geometry.checks import check_shape
+from pipeline.render.rasterize import _face_table, _image_hw, face_pixel_pairs
+from pipeline.render.texture import face_sphere_uv_colors
+
+
+class ExactRasterOutput(NamedTuple):
+    """Hard rendering.
+
+    Attributes:
+        rgb: (N, 3, H, W) float, or None without colours / texture; background
+            where no face covers the pixel.
+        alpha: (N, 1, H, W) float in {0, 1}.
+        pix_to_face: (N, H, W) long, ``pix_to_face[n, i, j] = f`` in [0, F) (not
+            batched), -1 = empty.
+        bary: (N, H, W, 3) float, barycentrics of the pixel centre in that face
+            (0 where empty).
+        zbuf: (N, H, W) float, depth of the visible surface, +inf where empty.
+    """
+
+    rgb: torch.Tensor | None
+    alpha: torch.Tensor
+    pix_to_face: torch.Tensor
+    bary: torch.Tensor
+    zbuf: torch.Tensor
+
+
+@torch.no_grad()
+def rasterize_exact(
+    verts: torch.Tensor,
+    faces: torch.Tensor,
+    face_colors: torch.Tensor | None = None,
+    texture: torch.Tensor | None = None,
+    sphere_verts: torch.Tensor | None = None,
+    image_size: int | tuple[int, int] = 64,
+    background=(0.0, 0.0, 0.0),
+) -> ExactRasterOutput:
+    """Hard z-buffer rendering of projected meshes.
+
+    Args:
+        verts: (N, V, 3) float, projected vertices (x, y normalised, z depth).
+        faces: (F, 3) long.
+        face_colors: (N, F, 3) float or None.
+        texture: (N, 3, Ht, Wt) float or None (spherical UV of ``sphere_verts``);
+            ignored when ``face_colors`` is given.
+        sphere_verts: (V, 3) float, reference sphere; required with ``texture``.
+        image_size: H = W, or (H, W).
+        background: colour of empty pixels.
+
+    Returns:
+        ExactRasterOutput(rgb, alpha, pix_to_face, bary, zbuf).
+
+    Raises:
+        ValueError: on bad shapes, or ``texture`` without ``sphere_verts``.
+    """
+    check_shape(verts, "N V 3", "verts")
+    check_shape(faces, "F 3", "faces")
+    n, num_verts = verts.shape[:2]
+    nf = faces.shape[0]
+    if face_colors is not None:
+        check_shape(face_colors, f"{n} {nf} 3", "face_colors")
+        texture = None
+    if texture is not None:
+        check_shape(texture, f"{n} 3 H W", "texture")
+        if sphere_verts is None:
+            raise ValueError("rasterize_exact: texture needs sphere_verts (V, 3)")
+        check_shape(sphere_verts, f"{num_verts} 3", "sphere_verts")
+    height, width = _image_hw(image_size)
+    device, dtype = verts.device, verts.dtype
+    faces = faces.to(device).long()
+    npix = n * height * width
+
+    fv = verts.detach()[:, faces].reshape(n * nf, 3, 3)  # (M, 3, 3)
+    face, row, col = face_pixel_pairs(fv[..., :2], height, width, 1e-6)
+    px = (2 * col + 1).to(dtype) / width - 1.0
+    py = (2 * row + 1).to(dtype) / height - 1.0
+    G = _face_table(fv, with_z=True).index_select(1, face)  # (19, P)
+    # cross(e_k, p - v_k) * 1/(2A) is the barycentric of corner k + 2.
+    cross = G[6:9] * (py - G[3:6]) - G[9:12] * (px - G[0:3])  # (3, P)
+    bary = (cross.roll(-1, dims=0) * G[15]).T  # (P, 3)
+    inside = (bary >= 0).all(dim=1) & (G[15] != 0)
+    sel = torch.nonzero(inside).squeeze(1)
+    face, bary = face[sel], bary[sel]
+    pix = (face // nf) * (height * width) + row[sel] * width + col[sel]
+    z = (bary * G[16:19, sel].T).sum(1)  # (K,)
+
+    zbuf = torch.full((npix,), float("inf"), dtype=dtype, device=device)
+    zbuf.scatter_reduce_(0, pix, z, "amin")
+    front = z == zbuf[pix]
+    order = torch.arange(face.shape[0], device=device)
+    winner = torch.full((npix,), -1, dtype=torch.long, device=device)
+    winner.scatter_reduce_(0, pix, torch.where(front, order, -1), "amax")
+    covered = winner >= 0
+    w = winner.clamp_min(0)
+    pix_to_face = torch.where(covered, face[w] % nf, -1) if face.numel() else winner
+    bary_img = (
+        torch.where(covered[:, None], bary[w], 0.0)
+        if face.numel()
+        else (torch.zeros(npix, 3, dtype=dtype, device=device))
+    )
+    alpha = covered.to(dtype)
+
+    rgb = None
+    if face_colors is not None or texture is not None:
+        bg = torch.as_tensor(background, dtype=dtype, device=device)
+        rgb = bg.expand(npix, 3).clone()
+        cov = torch.nonzero(covered).squeeze(1)
+        wf = face[winner[cov]]  # batched face index of each covered pixel
+        if face_colors is not None:
+            colors = face_colors.detach().reshape(n * nf, 3).index_select(0, wf)
+        else:
+            colors = face_sphere_uv_colors(
+                texture.detach(),
+                sphere_verts.to(device=device, dtype=dtype)[faces],
+                wf,
+                nf,
+                bary_img[cov],
+            )
+        rgb[cov] = colors.to(dtype)
+        rgb = rgb.reshape(n, height, width, 3).permute(0, 3, 1, 2).contiguous()
+    return ExactRasterOutput(
+        rgb,
+        alpha.reshape(n, 1, height, width),
+        pix_to_face.reshape(n, height, width),
+        bary_img.reshape(n, height, width, 3),
+        zbuf.reshape(n, height, width),
+    )

@@ -1,0 +1,753 @@
+"""Soft rasterizer (SoftRas formulation), pure PyTorch, sparse in (pixel, face) pairs.
+
+Formulation (official-implementation.md section 3, Liu et al. 2019), per pixel
+centre p and face j of the projected mesh (x, y in normalised image coordinates,
++x right, +y down; z the depth, smaller is nearer):
+
+* ``d_j^2``: squared distance from p to the triangle's boundary, ``delta_j = +1``
+  if p is strictly inside, else -1; coverage ``D_j = sigmoid(delta_j d_j^2 / sigma)``.
+  Faces are double-sided (no culling).
+* silhouette: ``alpha = 1 - prod_j (1 - D_j)``, summed as ``log(1 - D_j)``.
+* colour: ``rgb = (sum_j D_j e^{zbar_j/gamma} c_j + e^{eps/gamma} c_bg) /
+  (sum_j D_j e^{zbar_j/gamma} + e^{eps/gamma})`` with ``zbar = (zfar - z) /
+  (zfar - znear)`` (1 near, 0 far), z interpolated with the clipped barycentrics
+  (linear interpolation is exact for our affine camera). Faces with z outside
+  [znear, zfar] take no part in the colour. ``c_j(p)`` is the face colour, or
+  the texture sampled bilinearly at the spherical UV of the reference-sphere
+  point with the same (clipped) barycentrics.
+
+Sparsity: a face only matters where ``D_j >= dist_eps`` or p is inside, i.e.
+within ``r = sqrt(sigma * ln(1/dist_eps - 1))`` of the triangle (~1.2 px at 256
+px with the defaults). Work is proportional to those (pixel, face) pairs:
+
+1. Scanline runs: per face and image row, the x-span of the triangle clipped to
+   the band ``|y - y_row| <= r``, widened by r (``_scanline_spans``); almost only
+   pairs within the cut-off are enumerated, with no Python loop over faces or
+   pixels.
+2. Dense blocks: runs of equal length L form (L, runs) blocks (``_run_table``,
+   ``_block_layout``), so per-face constants are gathered once per run and
+   broadcast, not once per pair. On CPU blocks hold ~32k pairs, so every
+   temporary stays in cache (fresh P-sized temporaries cost more in page faults
+   than in arithmetic); on CUDA each block is one set of kernels.
+3. Per-pixel sums are ``scatter_add_``, the colour maximum
+   ``scatter_reduce('amax')``; pairs whose softmax weight is below ``e^-40`` of
+   the pixel's maximum are dropped from the colour sums (relative error
+   < 1e-13), which leaves ~1 to 3 colour pairs per covered pixel.
+4. The backward pass is analytic (a custom ``autograd.Function`` over the saved
+   per-pair terms, envelope theorem for the distance).
+
+Nothing of size N x H x W x F is ever built; memory is ~50 bytes per pair.
+Host syncs per call: two to lay out the pairs, one to select colour pairs.
+
+Gradients: vertex x, y, z get the exact gradient of the formulas above, except
+through the texture lookup: as in SoftRas / MCMR (nearest texel in a face), the
+UV of a pixel is treated as constant, so the texture receives gradients but the
+vertex positions get none through the texture coordinates.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import torch
+from torch import nn
+
+from pipeline.geometry.checks import check_shape
+from pipeline.render.texture import _sphere_uv_planes
+
+# Softmax weights below exp(-_SOFTMAX_CUTOFF) of the pixel maximum are dropped.
+# The maximum face has weight >= dist_eps (its D is at least dist_eps), so the
+# dropped mass is < e^-40 / 1e-4 ~ 4e-14 relative per pair.
+_SOFTMAX_CUTOFF = 40.0
+# Twice the signed area (in NDC^2) under which a face is degenerate: never
+# inside, constant barycentrics (one pixel at 256 px is 6e-5 NDC^2).
+_DEGENERATE_AREA = 1e-12
+# Pairs per chunk on CPU (see _chunks).
+_CPU_CHUNK = 1 << 15
+
+
+class RasterOutput(NamedTuple):
+    """Rendered images.
+
+    Attributes:
+        rgb: (N, 3, H, W) float, or None when neither colours nor a texture
+            were given (silhouette only).
+        alpha: (N, 1, H, W) float in [0, 1], the soft silhouette.
+    """
+
+    rgb: torch.Tensor | None
+    alpha: torch.Tensor
+
+
+def _image_hw(image_size) -> tuple[int, int]:
+    if isinstance(image_size, int):
+        return image_size, image_size
+    h, w = image_size
+    return int(h), int(w)
+
+
+def cutoff_radius(sigma: float, dist_eps: float) -> float:
+    """Distance (NDC) beyond which an outside face has coverage below ``dist_eps``.
+
+    Args:
+        sigma: sharpness of the coverage sigmoid (squared NDC units).
+        dist_eps: coverage threshold.
+
+    Returns:
+        ``sqrt(sigma * ln(1/dist_eps - 1))``.
+    """
+    return math.sqrt(sigma * math.log(1.0 / dist_eps - 1.0))
+
+
+def _index_range(lo: torch.Tensor, hi: torch.Tensor, size: int):
+    """Pixel indices whose centres (2i+1)/size - 1 lie in [lo, hi], clamped."""
+    lo = lo.clamp(-2.0, 2.0)
+    hi = hi.clamp(-2.0, 2.0)
+    i0 = torch.ceil(((lo + 1.0) * size - 1.0) * 0.5).long().clamp_min(0)
+    i1 = torch.floor(((hi + 1.0) * size - 1.0) * 0.5).long().clamp_max(size - 1)
+    return i0, i1
+
+
+def _runs(counts: torch.Tensor):
+    """Owner and local index of each element of the concatenated ranges ``counts``."""
+    total = int(counts.sum())  # host sync: sizes the next tensors
+    owner = torch.repeat_interleave(
+        torch.arange(counts.shape[0], device=counts.device), counts, output_size=total
+    )
+    starts = torch.cumsum(counts, 0) - counts
+    local = torch.arange(total, device=counts.device) - starts.index_select(0, owner)
+    return owner, local
+
+
+class _Spans(NamedTuple):
+    fr_face: torch.Tensor  # (R,) long, face of each (face, row) run
+    fr_row: torch.Tensor  # (R,) long, image row of the run
+    fr_col0: torch.Tensor  # (R,) long, first column of the run
+    ncols: torch.Tensor  # (R,) long, number of pixels in the run (may be 0)
+
+
+def _scanline_spans(
+    face_xy: torch.Tensor, height: int, width: int, radius: float
+) -> _Spans:
+    """Runs of pixels, one per (face, row), covering all pixels within ``radius``."""
+    finite = torch.isfinite(face_xy).all(2).all(1)  # (M,)
+    xy = torch.nan_to_num(face_xy, nan=0.0, posinf=0.0, neginf=0.0)
+    x = xy[..., 0].T.contiguous()  # (3, M)
+    y = xy[..., 1].T.contiguous()
+    i0, i1 = _index_range(y.amin(0) - radius, y.amax(0) + radius, height)
+    j0, j1 = _index_range(x.amin(0) - radius, x.amax(0) + radius, width)
+    nrows = (i1 - i0 + 1).clamp_min(0) * ((j1 >= j0) & finite)  # (M,)
+    fr_face, local = _runs(nrows)  # (R,)
+    fr_row = i0.index_select(0, fr_face) + local
+    yr = (2 * fr_row + 1).to(face_xy.dtype) / height - 1.0  # (R,)
+    lo, hi = yr - radius, yr + radius
+    xa, ya = x.index_select(1, fr_face), y.index_select(1, fr_face)  # (3, R)
+    xb, yb = xa.roll(-1, dims=0), ya.roll(-1, dims=0)  # edge k: corner k -> k + 1
+    # Clip each edge to the band |y - yr| <= radius; the clipped edges' x-range
+    # is that of the triangle in the band. A horizontal edge gets dy = 1e-30:
+    # its t-interval is then [0, 1] inside the band and empty outside.
+    dy = yb - ya
+    flat = torch.lt(dy.abs(), 1e-20, out=torch.empty_like(dy))
+    inv_dy = 1.0 / torch.addcmul(dy, flat, dy, value=-1.0).add_(flat, alpha=1e-30)
+    t_lo = (lo - ya).mul_(inv_dy)
+    t_hi = (hi - ya).mul_(inv_dy)
+    t0 = torch.minimum(t_lo, t_hi).clamp_min_(0.0)
+    t1 = torch.maximum(t_lo, t_hi).clamp_max_(1.0)
+    miss = torch.gt(t0, t1, out=torch.empty_like(dy)).mul_(1e9)  # float masks: fast
+    t0.clamp_max_(1.0)  # keep the x of missed edges finite; ``miss`` discards them
+    t1.clamp_min_(0.0)
+    dx = xb - xa
+    xs0 = torch.addcmul(xa, t0, dx)
+    xs1 = torch.addcmul(xa, t1, dx)
+    xlo = (torch.minimum(xs0, xs1) + miss).amin(0)  # (R,)
+    xhi = (torch.maximum(xs0, xs1) - miss).amax(0)
+    c0, c1 = _index_range(xlo - radius, xhi + radius, width)
+    return _Spans(fr_face, fr_row, c0, (c1 - c0 + 1).clamp_min(0))
+
+
+def face_pixel_pairs(face_xy: torch.Tensor, height: int, width: int, radius: float):
+    """All (face, pixel) pairs with the pixel centre within ``radius`` of the face.
+
+    Enumerated per face and image row: the x-span of the triangle clipped to the
+    band ``|y - y_row| <= radius``, widened by ``radius``. Conservative: a few
+    pairs near the corners lie farther than ``radius``. Pairs come sorted by face,
+    then row, then column.
+
+    Args:
+        face_xy: (M, 3, 2) float, projected corners of M faces (x, y normalised).
+        height: H.
+        width: W.
+        radius: r >= 0 in normalised units.
+
+    Returns:
+        pair_face: (P,) long, face index in [0, M).
+        pair_row: (P,) long, pixel row i.
+        pair_col: (P,) long, pixel column j.
+    """
+    check_shape(face_xy, "M 3 2", "face_xy")
+    sp = _scanline_spans(face_xy, height, width, radius)
+    owner, local = _runs(sp.ncols)  # (P,)
+    return (
+        sp.fr_face.index_select(0, owner),
+        sp.fr_row.index_select(0, owner),
+        sp.fr_col0.index_select(0, owner) + local,
+    )
+
+
+def _face_table(face_verts: torch.Tensor, with_z: bool) -> torch.Tensor:
+    """Per-face constants, one row each, gathered per pair along dim 1.
+
+    Rows: corners x (0-2), y (3-5), edge k -> k+1 x (6-8), y (9-11), 1/|e_k|^2
+    (12-14), 1/(2 A) (15, 0 for degenerate faces) and, with ``with_z``, the
+    corner depths (16-18).
+
+    Args:
+        face_verts: (M, 3, 3) float.
+        with_z: append the depths.
+
+    Returns:
+        (16 or 19, M) float, contiguous.
+    """
+    vx, vy = face_verts[..., 0].T, face_verts[..., 1].T  # (3, M)
+    ex, ey = vx.roll(-1, dims=0) - vx, vy.roll(-1, dims=0) - vy
+    inv_len2 = 1.0 / (ex * ex + ey * ey).clamp_min(1e-30)
+    area2 = ex[0] * ey[1] - ey[0] * ex[1]  # (M,) twice the signed area
+    degenerate = area2.abs() < _DEGENERATE_AREA
+    inv_area2 = torch.where(degenerate, 0.0, 1.0 / torch.where(degenerate, 1.0, area2))
+    rows = [vx, vy, ex, ey, inv_len2, inv_area2[None]]
+    if with_z:
+        rows.append(face_verts[..., 2].T)
+    return torch.cat(rows, dim=0).contiguous()
+
+
+def _scatter(size: int, index: torch.Tensor, src: torch.Tensor) -> torch.Tensor:
+    return torch.zeros(size, dtype=src.dtype, device=src.device).scatter_add_(
+        0, index, src
+    )
+
+
+def _chunks(total: int, device: torch.device):
+    """Pair ranges processed at once: cache-sized on CPU, everything on GPU.
+
+    On CPU, fresh P-sized temporaries cost more in page faults than in
+    arithmetic; chunks of ~32k pairs keep every temporary in cache and reuse
+    the allocator's blocks.
+    """
+    step = _CPU_CHUNK if device.type == "cpu" else max(total, 1)
+    return [(a, min(a + step, total)) for a in range(0, total, step)] or [(0, 0)]
+
+
+class _State:
+    """What the no-grad forward computed, shared with the autograd Function."""
+
+
+class _SoftAggregate(torch.autograd.Function):
+    """(face verts, colours of the colour pairs) -> (alpha, rgb), analytic backward.
+
+    The per-pair quantities are computed without autograd by ``soft_rasterize``
+    and handed over in ``st``; the tensor inputs are there for autograd only.
+    ``colors`` is (3, Q); ``rgb`` comes out as (N, 3, H, W).
+    """
+
+    @staticmethod
+    def forward(ctx, face_verts, colors, st):  # noqa: ARG004
+        S = _scatter(st.npix, st.pix, st.logq)  # sum of log(1 - D) per pixel
+        alpha = -torch.expm1(S)
+        ctx.st = st
+        ctx.set_materialize_grads(False)  # an unused output skips its backward
+        st.S = S
+        if st.has_color:
+            n, hw = st.npix // (st.height * st.width), st.height * st.width
+            e = st.sD_q.abs().mul_(st.E_q)  # (Q,) softmax weights D E
+            bg = torch.exp((st.eps - st.m) / st.gamma)  # (npix,) background weight
+            Z = bg.scatter_add(0, st.pix_q, e)
+            num = bg.view(n, 1, hw) * st.background.view(1, 3, 1)  # (N, 3, HW)
+            flat = num.view(-1)
+            for c in range(3):  # channel c of pixel p is at pixn + c HW
+                flat[c * hw :].scatter_add_(0, st.pixn_q, e * colors[c])
+            rgb = num.div_(Z.view(n, 1, hw))
+            st.Z, st.rgb, st.e, st.colors = Z, rgb.view(-1), e, colors
+            rgb = rgb.view(n, 3, st.height, st.width)
+        else:
+            rgb = alpha.new_zeros(0)
+            ctx.mark_non_differentiable(rgb)
+        return alpha, rgb
+
+    @staticmethod
+    @torch.autograd.function.once_differentiable
+    def backward(ctx, g_alpha, g_rgb):
+        st = ctx.st
+        M = st.num_faces
+        dev, dtype = st.sD.device, st.sD.dtype
+        g_face = torch.zeros(9, M, dtype=dtype, device=dev)  # [3 i + c, m]
+        g_color, g_d2_color = None, None
+        if st.has_color and g_rgb is not None and st.q.numel() > 0:
+            g_flat = g_rgb.contiguous().view(-1)
+            g_color = torch.empty_like(st.colors)
+            g_d2_color = torch.zeros(st.pix.shape[0], dtype=dtype, device=dev)
+            for a, b in _chunks(st.q.shape[0], dev):
+                _color_backward(st, g_flat, a, b, g_face, g_color, g_d2_color)
+        # Accumulators per edge slot (face, k) of the distance gradient, as
+        # sum g (1 - t) r (x, y) and sum g t r (x, y); see _edge_grad.
+        acc = torch.zeros(4, 3 * M, dtype=dtype, device=dev)
+        # alpha = 1 - exp(S), S = sum log(1 - D): dalpha/dd2 = exp(S) delta D / sigma.
+        if g_alpha is not None:
+            g_pix = g_alpha.reshape(-1) * torch.exp(st.S) * (1.0 / st.sigma)  # (npix,)
+        for a, b in _chunks(st.pix.shape[0], dev):
+            if g_alpha is not None:
+                g_d2 = g_pix.index_select(0, st.pix[a:b]).mul_(st.sD[a:b])
+                if g_d2_color is not None:
+                    g_d2.add_(g_d2_color[a:b])
+            elif g_d2_color is not None:
+                g_d2 = g_d2_color[a:b]
+            else:
+                break
+            _edge_grad(acc, g_d2, st.rx[a:b], st.ry[a:b], st.t[a:b], st.kedge[a:b])
+        acc = acc.view(4, M, 3)
+        # Vertex k gets the (1 - t) part of edge k and the t part of edge k - 1.
+        g_face[0::3] += (acc[0] + acc[2].roll(1, dims=1)).T
+        g_face[1::3] += (acc[1] + acc[3].roll(1, dims=1)).T
+        return g_face.T.reshape(M, 3, 3), g_color, None
+
+
+def _edge_grad(acc, g_d2, rx, ry, t, kedge):
+    """Accumulate dL/dd2 into the edge-slot accumulators (envelope theorem).
+
+    Only the closest point on the closest edge moves d2: with r = p - q,
+    dd2/dv_k = -2 (1 - t) r and dd2/dv_{k+1} = -2 t r.
+    """
+    w = g_d2 * -2.0
+    gx, gy = w * rx, w.mul_(ry)
+    gxt, gyt = gx * t, gy * t
+    acc[0].scatter_add_(0, kedge, gx.sub_(gxt))
+    acc[1].scatter_add_(0, kedge, gy.sub_(gyt))
+    acc[2].scatter_add_(0, kedge, gxt)
+    acc[3].scatter_add_(0, kedge, gyt)
+
+
+def _color_backward(st, g_flat, a, b, g_face, g_color, g_d2_color):
+    """Gradient of the colour softmax for colour pairs a:b (in place)."""
+    hw = st.height * st.width
+    pixn, face = st.pixn_q[a:b], st.face_q[a:b]
+    E, e = st.E_q[a:b], st.e[a:b]
+    invZ = 1.0 / st.Z.index_select(0, st.pix_q[a:b])
+    h = torch.zeros_like(e)  # dL/de = sum_c gI_c (c_c - I_c) / Z
+    gI = []
+    for c in range(3):
+        g_c = g_flat[c * hw :].index_select(0, pixn)
+        diff = st.colors[c, a:b] - st.rgb[c * hw :].index_select(0, pixn)
+        h.addcmul_(g_c, diff)
+        gI.append(g_c)
+    h.mul_(invZ)
+    ez = e * invZ
+    for c in range(3):
+        torch.mul(gI[c], ez, out=g_color[c, a:b])
+    # e = D E: de/dd2 = E delta D (1 - D) / sigma.
+    g_d2 = (h * E).mul_(st.sD_q[a:b]).mul_(st.omD_q[a:b]).mul_(1.0 / st.sigma)
+    g_d2_color.index_copy_(0, st.q[a:b], g_d2)  # q is unique
+    gz = (h * e).mul_(-1.0 / (st.gamma * (st.zfar - st.znear)))  # dL/dz
+    # z = sum_i c_i z_i / s with c = clamp(w, 0, 1), s = sum c.
+    G = st.table.index_select(1, face)  # (19, c)
+    raw = st.raw_bary_q[:, a:b]  # (3, c)
+    cl = raw.clamp(0.0, 1.0)
+    s = cl.sum(0).clamp_min_(1e-12)
+    bary = cl.div_(s)
+    zf = G[16:19]
+    z = (bary * zf).sum(0)
+    for i in range(3):
+        g_face[3 * i + 2].scatter_add_(0, face, bary[i] * gz)
+    # dz/dw_i = (z_i - z) / s where 0 < w_i < 1; w_i = N_i / (2A) with
+    # N_i = cross(v_{i+1} - p, v_{i+2} - p) and 2A = sum N_j.
+    inner = torch.gt(raw, 0.0, out=torch.empty_like(raw))
+    inner.mul_(torch.lt(raw, 1.0, out=torch.empty_like(raw)))
+    g_w = (zf - z).mul_(inner).mul_(gz / s)  # (3, c)
+    g_n = (g_w - (g_w * raw).sum(0)).mul_(G[15])
+    rem = st.pix_q[a:b] % hw
+    px = (2 * (rem % st.width) + 1).to(raw.dtype) / st.width - 1.0
+    py = (2 * torch.div(rem, st.width, rounding_mode="floor") + 1).to(raw.dtype)
+    py = py / st.height - 1.0
+    qx, qy = G[0:3] - px, G[3:6] - py  # corners relative to p
+    for k in range(3):
+        prev, nxt = (k - 1) % 3, (k + 1) % 3
+        # dN_prev/dv_k = (qy_{k+1}, -qx_{k+1}); dN_next/dv_k = (-qy_{k-1}, qx_{k-1}).
+        gx = g_n[prev] * qy[nxt] - g_n[nxt] * qy[prev]
+        gy = g_n[nxt] * qx[prev] - g_n[prev] * qx[nxt]
+        g_face[3 * k].scatter_add_(0, face, gx)
+        g_face[3 * k + 1].scatter_add_(0, face, gy)
+
+
+def _run_table(sp: _Spans, table: torch.Tensor, nf: int, height: int, width: int):
+    """Per-run constants for the dense blocks, runs sorted by length.
+
+    Pairs are laid out block by block: all runs of length L form an (L, r)
+    block (row = column offset in the run, column = run), so per-run constants
+    broadcast along rows and no per-pair gather is needed.
+
+    Returns:
+        rt: (27 or 30, R') float rows: px0, then for each edge k, 8 rows (vx, ex,
+            ey, p_y - vy, ex/|e|^2, (p_y - vy) ey/|e|^2, ex (p_y - vy)/(2A),
+            ey/(2A)), then the corner depths (if in ``table``), the
+            non-degenerate flag and the run length.
+        pix0: (R',) long, pixel index of the first pixel of each run.
+        face: (R',) long, batched face index of each run.
+        ncols: (R',) long, run lengths.
+        blocks: list of (L, first run, run count, padded) on the host.
+    """
+    dtype = table.dtype
+    ncols = sp.ncols
+    counts = torch.bincount(ncols, minlength=1).tolist()  # host sync: the block layout
+    # Small integer keys sort much faster (radix); lengths are at most W.
+    key = ncols.to(
+        torch.uint8 if width < 256 else torch.int16 if width < 32768 else torch.long
+    )
+    order = torch.argsort(key, stable=True)[counts[0] :]  # drop empty runs
+    face = sp.fr_face.index_select(0, order)
+    row = sp.fr_row.index_select(0, order)
+    col0 = sp.fr_col0.index_select(0, order)
+    T = table.index_select(1, face)  # (C, R')
+    py = (2 * row + 1).to(dtype) / height - 1.0
+    rows = [(2 * col0 + 1).to(dtype) / width - 1.0]
+    ia = T[15]
+    for k in range(3):
+        vx, ex, ey, il = T[k], T[6 + k], T[9 + k], T[12 + k]
+        apy = py - T[3 + k]
+        rows += [vx, ex, ey, apy, ex * il, apy * ey * il, ex * apy * ia, ey * ia]
+    if T.shape[0] > 16:
+        rows += [T[16], T[17], T[18]]
+    rows.append((ia != 0).to(dtype))
+    nc = ncols.index_select(0, order)
+    rows.append(nc.to(dtype))  # run length, to mask the padding of mixed blocks
+    rt = torch.stack(rows)
+    pix0 = (face // nf) * (height * width) + row * width + col0
+    return rt, pix0, face, nc, _block_layout(counts, table.device.type == "cpu")
+
+
+def _block_layout(counts: list, cpu: bool) -> list:
+    """Group runs (sorted by length) into blocks (length, first run, runs, padded).
+
+    Neighbouring lengths share a block (padded to the longest) while that block
+    stays small or wastes under 6%; on CPU blocks are then cut to ~_CPU_CHUNK
+    pairs so that their temporaries stay in cache.
+    """
+    small = _CPU_CHUNK if cpu else 1 << 16
+    buckets, cur = [], None  # cur = [first run, runs, real pairs, longest, lengths]
+    start = 0
+    for length in range(1, len(counts)):
+        n = counts[length]
+        if n == 0:
+            continue
+        if cur is not None:
+            padded = length * (cur[1] + n)
+            if padded <= small or padded <= 1.06 * (cur[2] + length * n):
+                cur[1] += n
+                cur[2] += length * n
+                cur[3] = length
+                cur[4] += 1
+                start += n
+                continue
+            buckets.append(cur)
+        cur = [start, n, length * n, length, 1]
+        start += n
+    if cur is not None:
+        buckets.append(cur)
+    blocks = []
+    for first, runs, _, length, nlen in buckets:
+        step = max(1, _CPU_CHUNK // length) if cpu else runs
+        for a in range(first, first + runs, step):
+            blocks.append((length, a, min(step, first + runs - a), nlen > 1))
+    return blocks
+
+
+def _pairs_forward(st, sp, table, nf, height, width, radius, dtype):
+    """Per-pair coverage terms (and colour depths) into P-sized buffers.
+
+    Per pair, with p the pixel centre and edge k from corner k to k + 1:
+    ``t_k = clamp(<p - v_k, e_k> / |e_k|^2, 0, 1)``, ``r_k = p - v_k - t_k e_k``,
+    ``d2 = min_k |r_k|^2``, barycentric of corner k + 2 = ``cross(e_k, p - v_k) /
+    (2A)``. SoftRas terms with ``y = d2 / sigma``, ``e = exp(-y)``:
+    ``log(1 - D) = -log(1 + e) - [inside] y`` and ``delta D = [inside] - e/(1+e)``,
+    exact for both signs. Outside pairs beyond the cut-off get 0 (dropped).
+    """
+    dev = table.device
+    rt, pix0, face, nc, blocks = _run_table(sp, table, nf, height, width)
+    face3 = face * 3
+    P = sum(length * n for length, _, n, _ in blocks)
+    st.pix = torch.empty(P, dtype=torch.long, device=dev)
+    st.kedge = torch.empty(P, dtype=torch.long, device=dev)
+    if st.has_color:
+        st.face = torch.empty(P, dtype=torch.long, device=dev)
+    st.logq, st.sD, st.t, st.rx, st.ry = torch.empty(5, P, dtype=dtype, device=dev)
+    if st.has_color:
+        st.zbar = torch.empty(P, dtype=dtype, device=dev)
+        st.w = torch.empty(3, P, dtype=dtype, device=dev)
+        zscale = -1.0 / (st.zfar - st.znear)
+        zshift = st.zfar / (st.zfar - st.znear)
+    lmax = max((b[0] for b in blocks), default=1)
+    kf = torch.arange(lmax, dtype=dtype, device=dev)[:, None] * (2.0 / width)  # (L, 1)
+    kl = torch.arange(lmax, device=dev)[:, None]
+    kidx = torch.arange(lmax, dtype=dtype, device=dev)[:, None]
+    neg_inv_sigma, cut2 = -1.0 / st.sigma, radius * radius
+    s = 0
+    for length, r0, nr, padded in blocks:
+        e_ = s + length * nr
+
+        def view(buf, a=s, b=e_, shape=(length, nr)):
+            return buf[a:b].view(shape)  # the block's slice of a P-sized buffer
+
+        r = rt[:, r0 : r0 + nr]  # (C, nr), rows broadcast over the block
+        px = r[0] + kf[:length]  # (L, nr)
+        bary = [None, None, None]
+        for k in range(3):
+            vx, ex, ey, apy, a_, b_, c_, d_ = r[1 + 8 * k : 9 + 8 * k]
+            apx = px - vx
+            tk = torch.addcmul(b_, apx, a_).clamp_(0.0, 1.0)
+            rxk = torch.addcmul(apx, tk, ex, value=-1.0)
+            ryk = torch.addcmul(apy, tk, ey, value=-1.0)
+            d2k = (rxk * rxk).addcmul_(ryk, ryk)
+            bary[(k + 2) % 3] = torch.addcmul(c_, apx, d_, value=-1.0)
+            if k == 0:
+                d2, t, rx, ry = d2k, tk, rxk, ryk
+                edge = torch.zeros_like(px)
+            else:
+                # Float masks and lerp: much faster than boolean ``where`` on CPU.
+                closer = torch.lt(d2k, d2, out=torch.empty_like(px))
+                d2 = torch.minimum(d2, d2k)
+                t = torch.lerp(t, tk, closer)
+                rx = torch.lerp(rx, rxk, closer)
+                ry = torch.lerp(ry, ryk, closer)
+                edge.addcmul_(closer, k - edge)
+        wmin = torch.minimum(torch.minimum(bary[0], bary[1]), bary[2])
+        ins = torch.gt(wmin, 0.0, out=torch.empty_like(px))  # strictly inside
+        far = torch.ge(d2, cut2, out=torch.empty_like(px))
+        keep = 1.0 - far + far * ins  # 0 for outside pairs beyond the cut-off
+        if padded:  # slots past the end of shorter runs
+            keep.mul_(torch.lt(kidx[:length], r[-1], out=torch.empty_like(px)))
+        ex_ = torch.exp(d2 * neg_inv_sigma)
+        one_pe = ex_ + 1.0
+        torch.mul(
+            (torch.log(one_pe).addcmul_(ins, d2, value=-neg_inv_sigma)).neg_(),
+            keep,
+            out=view(st.logq),
+        )
+        torch.mul(ins - ex_ / one_pe, keep, out=view(st.sD))
+        k_pix = (
+            torch.minimum(kl[:length], nc[r0 : r0 + nr] - 1) if padded else kl[:length]
+        )
+        torch.add(pix0[r0 : r0 + nr], k_pix, out=view(st.pix))
+        torch.add(face3[r0 : r0 + nr], edge.long(), out=view(st.kedge))
+        view(st.t).copy_(t)
+        view(st.rx).copy_(rx)
+        view(st.ry).copy_(ry)
+        if st.has_color:
+            view(st.face).copy_(face[r0 : r0 + nr].expand(length, nr))
+            c0, c1, c2 = (b.clamp(0.0, 1.0) for b in bary)
+            den = (c0 + c1).add_(c2).clamp_min_(1e-12)
+            z = (c0 * r[25]).addcmul_(c1, r[26]).addcmul_(c2, r[27]).div_(den)
+            zbar = z.mul_(zscale).add_(zshift)
+            valid = keep * r[-2] * torch.ge(zbar, 0.0, out=torch.empty_like(px))
+            valid.mul_(torch.le(zbar, 1.0, out=torch.empty_like(px)))
+            # Invalid pairs get zbar = -1e30: never the max, never selected.
+            torch.add(zbar, valid - 1.0, alpha=1e30, out=view(st.zbar))
+            for k in range(3):
+                view(st.w[k]).copy_(bary[k])
+        s = e_
+
+
+def _clipped_bary(raw: torch.Tensor) -> torch.Tensor:
+    """Barycentrics clamped to [0, 1] and renormalised (SoftRas), (3, Q)."""
+    c = raw.clamp(0.0, 1.0)
+    return c / c.sum(0).clamp_min(1e-12)
+
+
+def _color_pairs(st, background, dtype):
+    """Select the (pixel, face) pairs that carry colour weight; Q-sized state."""
+    dev = st.pix.device
+    m = torch.full((st.npix,), st.eps, dtype=dtype, device=dev)
+    m.scatter_reduce_(0, st.pix, st.zbar, "amax")  # SoftRas max, background included
+    st.m = m
+    parts = {k: [] for k in ("q", "pix", "face", "sD", "omD", "E", "w")}
+    for a, b in _chunks(st.pix.shape[0], dev):
+        pix = st.pix[a:b]
+        lz = (st.zbar[a:b] - m.index_select(0, pix)).mul_(1.0 / st.gamma)
+        sel = torch.gt(lz, -_SOFTMAX_CUTOFF, out=torch.empty_like(lz))  # invalid: -1e30
+        idx = torch.nonzero(sel).squeeze(1)
+        parts["q"].append(idx + a)
+        parts["pix"].append(pix.index_select(0, idx))
+        parts["face"].append(st.face[a:b].index_select(0, idx))
+        parts["sD"].append(st.sD[a:b].index_select(0, idx))
+        parts["omD"].append(torch.exp(st.logq[a:b].index_select(0, idx)))  # 1 - D
+        parts["E"].append(torch.exp(lz.index_select(0, idx)))
+        parts["w"].append(st.w[:, a:b].index_select(1, idx))
+    cat = {k: torch.cat(v, dim=-1) for k, v in parts.items()}
+    st.q, st.pix_q, st.face_q = cat["q"], cat["pix"], cat["face"]
+    hw = st.height * st.width
+    # Flat index of channel 0 of the pixel in an (N, 3, H, W) image.
+    st.pixn_q = st.pix_q + torch.div(st.pix_q, hw, rounding_mode="floor") * (2 * hw)
+    st.sD_q, st.omD_q, st.E_q, st.raw_bary_q = cat["sD"], cat["omD"], cat["E"], cat["w"]
+    st.background = torch.as_tensor(background, dtype=dtype, device=dev)
+    del st.zbar, st.w, st.face
+
+
+def soft_rasterize(
+    verts: torch.Tensor,
+    faces: torch.Tensor,
+    face_colors: torch.Tensor | None = None,
+    texture: torch.Tensor | None = None,
+    sphere_verts: torch.Tensor | None = None,
+    image_size: int | tuple[int, int] = 64,
+    sigma: float = 1e-5,
+    gamma: float = 1e-4,
+    dist_eps: float = 1e-4,
+    background=(0.0, 0.0, 0.0),
+    znear: float = -10.0,
+    zfar: float = 10.0,
+    eps: float = 1e-3,
+) -> RasterOutput:
+    """Differentiable soft rendering of projected meshes (SoftRas, double-sided).
+
+    Args:
+        verts: (N, V, 3) float, projected vertices: x, y normalised image
+            coordinates (+x right, +y down), z depth (smaller is nearer).
+        faces: (F, 3) long, shared by the batch.
+        face_colors: (N, F, 3) float or None, one colour per face.
+        texture: (N, 3, Ht, Wt) float or None, indexed by the spherical UV of
+            ``sphere_verts`` (official MCMR convention, see geometry.uv);
+            ignored when ``face_colors`` is given.
+        sphere_verts: (V, 3) float, the reference sphere (same faces) whose
+            points give the texture coordinates; required with ``texture``.
+        image_size: H = W, or (H, W).
+        sigma: coverage sharpness, squared NDC units (SoftRas ``sigma_val``).
+        gamma: depth-softmax temperature (SoftRas ``gamma_val``).
+        dist_eps: coverage below which an outside face is ignored.
+        background: colour of the background term.
+        znear: depth mapped to ``zbar = 1``. The defaults cover canonical shapes
+            with ``|z| <= 10``; the blending temperature in depth units is
+            ``gamma * (zfar - znear)`` = 2e-3.
+        zfar: depth mapped to ``zbar = 0``.
+        eps: ``zbar`` of the background term.
+
+    Returns:
+        RasterOutput(rgb (N, 3, H, W) or None, alpha (N, 1, H, W)).
+
+    Raises:
+        ValueError: on bad shapes or settings, or ``texture`` without
+            ``sphere_verts``.
+    """
+    check_shape(verts, "N V 3", "verts")
+    check_shape(faces, "F 3", "faces")
+    n, num_verts = verts.shape[:2]
+    nf = faces.shape[0]
+    if face_colors is not None:
+        check_shape(face_colors, f"{n} {nf} 3", "face_colors")
+        texture = None
+    if texture is not None:
+        check_shape(texture, f"{n} 3 H W", "texture")
+        if sphere_verts is None:
+            raise ValueError("soft_rasterize: texture needs sphere_verts (V, 3)")
+        check_shape(sphere_verts, f"{num_verts} 3", "sphere_verts")
+    if not (sigma > 0 and gamma > 0 and 0 < dist_eps < 0.5 and zfar > znear):
+        raise ValueError(
+            "soft_rasterize: need sigma > 0, gamma > 0, 0 < dist_eps < 0.5, "
+            "zfar > znear"
+        )
+    if verts.dtype not in (torch.float32, torch.float64):
+        raise ValueError(
+            f"soft_rasterize: verts must be float32 or float64, got {verts.dtype}"
+        )
+    height, width = _image_hw(image_size)
+    has_color = face_colors is not None or texture is not None
+    device, dtype = verts.device, verts.dtype
+    faces = faces.to(device).long()
+
+    face_verts = verts[:, faces].reshape(n * nf, 3, 3)  # (M, 3, 3), m = n F + f
+    st = _State()
+    st.sigma, st.gamma, st.eps, st.znear, st.zfar = sigma, gamma, eps, znear, zfar
+    st.has_color, st.num_faces, st.npix = has_color, n * nf, n * height * width
+    st.height, st.width = height, width
+    with torch.no_grad():
+        fv = face_verts.detach()
+        radius = cutoff_radius(sigma, dist_eps)
+        sp = _scanline_spans(fv[..., :2], height, width, radius)
+        st.table = _face_table(fv, with_z=has_color)  # (C, M)
+        _pairs_forward(st, sp, st.table, nf, height, width, radius, dtype)
+        del sp
+        if has_color:
+            _color_pairs(st, background, dtype)
+    if has_color:
+        if face_colors is not None:
+            colors = face_colors.reshape(n * nf, 3).T.index_select(
+                1, st.face_q
+            )  # (3, Q)
+        else:
+            colors = _sphere_uv_planes(
+                texture,
+                sphere_verts.to(device=device, dtype=dtype)[faces],
+                st.face_q,
+                nf,
+                _clipped_bary(st.raw_bary_q),
+            )
+    else:
+        colors = face_verts.new_zeros(3, 0)
+    alpha, rgb = _SoftAggregate.apply(face_verts, colors, st)
+    alpha = alpha.reshape(n, 1, height, width)
+    if not has_color:
+        rgb = None
+    return RasterOutput(rgb, alpha)
+
+
+class SoftRasterizer(nn.Module):
+    """Thin module over :func:`soft_rasterize` holding the settings.
+
+    Args:
+        image_size: H = W, or (H, W).
+        sigma: coverage sharpness (squared NDC units).
+        gamma: depth-softmax temperature.
+        dist_eps: coverage cut-off.
+        background: background colour.
+        znear: depth mapped to zbar = 1.
+        zfar: depth mapped to zbar = 0.
+        eps: zbar of the background.
+    """
+
+    def __init__(
+        self,
+        image_size: int | tuple[int, int] = 256,
+        sigma: float = 1e-5,
+        gamma: float = 1e-4,
+        dist_eps: float = 1e-4,
+        background=(0.0, 0.0, 0.0),
+        znear: float = -10.0,
+        zfar: float = 10.0,
+        eps: float = 1e-3,
+    ) -> None:
+        super().__init__()
+        self.image_size = image_size
+        self.sigma, self.gamma, self.dist_eps = sigma, gamma, dist_eps
+        self.background = tuple(float(c) for c in background)
+        self.znear, self.zfar, self.eps = znear, zfar, eps
+
+    def forward(
+        self,
+        verts: torch.Tensor,
+        faces: torch.Tensor,
+        face_colors: torch.Tensor | None = None,
+        texture: torch.Tensor | None = None,
+        sphere_verts: torch.Tensor | None = None,
+    ) -> RasterOutput:
+        """Render; see :func:`soft_rasterize` for shapes."""
+        return soft_rasterize(
+            verts,
+            faces,
+            face_colors,
+            texture,
+            sphere_verts,
+            self.image_size,
+            self.sigma,
+            self.gamma,
+            self.dist_eps,
+            self.background,
+            self.znear,
+            self.zfar,
+            self.eps,
+        )
