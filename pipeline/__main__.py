@@ -69,42 +69,81 @@ def _import_pascal3d(args: argparse.Namespace) -> int:
 
 
 def _per_image(values: list[str], inputs: list[str], what: str) -> dict[str, str]:
+    """``IMAGE=VALUE`` pairs (or a bare ``VALUE`` for a single image input) -> dict."""
     out = {}
     for v in values:
         if "=" in v:
             k, _, x = v.partition("=")
+            if not k or not x:
+                raise ValueError(f"--{what} {v!r}: write IMAGE={what.upper()}")
             out[k] = x
-        elif len(inputs) == 1:
+        elif len(inputs) == 1 and not Path(inputs[0]).is_dir():
             out[inputs[0]] = v
+        elif len(inputs) == 1:
+            raise ValueError(
+                f"--{what} {v!r}: {inputs[0]} is a folder; write IMAGE={what.upper()}"
+            )
         else:
             raise ValueError(f"--{what} {v!r}: with several inputs write IMAGE={what.upper()}")
     return out
 
 
 def _reconstruct(args: argparse.Namespace) -> int:
+    import torch
+
     from pipeline.checkpoint import CheckpointFormatError, load_model
     from pipeline.reconstruct import ReconstructError, reconstruct_files
 
-    try:
-        model, _ = load_model(args.checkpoint, args.device)
-    except (FileNotFoundError, CheckpointFormatError, RuntimeError) as e:
-        print(f"error: {args.checkpoint}: {e}", file=sys.stderr)
+    if args.batch_size < 1:
+        print(f"error: --batch-size must be >= 1, got {args.batch_size}", file=sys.stderr)
+        return 2
+    if args.turntable_size < 0:
+        print(f"error: --turntable-size must be >= 0, got {args.turntable_size}", file=sys.stderr)
         return 2
     try:
-        bboxes = {k: [float(x) for x in v.split(",")] for k, v in _per_image(args.bbox, args.inputs, "bbox").items()}
+        device = torch.device(args.device)
+    except (RuntimeError, ValueError) as e:
+        print(f"error: --device {args.device!r}: {e}", file=sys.stderr)
+        return 2
+    if device.type == "cuda" and not torch.cuda.is_available():
+        print(f"error: --device {args.device}: CUDA is not available", file=sys.stderr)
+        return 2
+    try:
+        bboxes = {}
+        for k, v in _per_image(args.bbox, args.inputs, "bbox").items():
+            box = [float(x) for x in v.split(",")]
+            if len(box) != 4:
+                raise ValueError(f"--bbox {v!r}: need x0,y0,x1,y1")
+            bboxes[k] = box
         masks = _per_image(args.mask, args.inputs, "mask")
     except ValueError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
-    if any(len(b) != 4 for b in bboxes.values()):
-        print("error: --bbox needs x0,y0,x1,y1", file=sys.stderr)
+    try:
+        model, _ = load_model(args.checkpoint, device)
+    except (FileNotFoundError, CheckpointFormatError) as e:
+        msg = str(e)
+        if str(args.checkpoint) not in msg:
+            msg = f"{args.checkpoint}: {msg}"
+        print(f"error: {msg}", file=sys.stderr)
+        return 2
+    except Exception as e:  # noqa: BLE001 - any unloadable checkpoint is a user error here
+        first = (str(e).strip().splitlines() or [""])[0]
+        print(
+            f"error: {args.checkpoint}: not a readable MCMR checkpoint "
+            f"({type(e).__name__}: {first})",
+            file=sys.stderr,
+        )
         return 2
     try:
-        done, failed = reconstruct_files(model, args.inputs, args.out, bboxes, masks, args.batch_size)
-    except ReconstructError as e:
+        done, failed = reconstruct_files(
+            model, args.inputs, args.out, bboxes, masks, args.batch_size,
+            turntable_size=args.turntable_size,
+        )
+    except (ReconstructError, OSError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
-    for f, msg in failed:
+    for _, msg in failed:
         print(f"error: {msg}", file=sys.stderr)
     print(f"{len(done)} reconstructed into {args.out}, {len(failed)} failed")
     return 1 if failed else 0
@@ -149,8 +188,10 @@ def build_parser() -> argparse.ArgumentParser:
                      help="x0,y0,x1,y1 for the single image, or IMAGE=x0,y0,x1,y1 (repeatable)")
     rec.add_argument("--mask", action="append", default=[],
                      help="mask file for the single image, or IMAGE=MASK (repeatable)")
-    rec.add_argument("--device", default="cpu")
-    rec.add_argument("--batch-size", type=int, default=8)
+    rec.add_argument("--device", default="cpu", help="cpu, cuda or cuda:N (default cpu)")
+    rec.add_argument("--batch-size", type=int, default=8, help="images per forward pass")
+    rec.add_argument("--turntable-size", type=int, default=256,
+                     help="side of each turntable view in pixels; 0 = no turntable.png")
     rec.set_defaults(func=_reconstruct)
     return p
 

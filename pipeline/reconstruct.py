@@ -5,14 +5,42 @@ Python API: ``reconstruct(model, image, bbox=None, mask=None) -> Reconstruction`
 ``reconstruct_files`` over files and folders with batched inference.
 
 Per image it writes ``mesh.glb`` (textured, binary glTF), ``mesh.obj`` + ``mesh.mtl``
-+ ``texture.png``, ``pose.json`` (s, t, q and azimuth / elevation / roll in degrees),
-``meanshape_weights.json`` and ``turntable.png`` (5 rotations).
++ ``texture.png``, ``pose.json`` (camera, viewpoint angles in degrees, crop box),
+``meanshape_weights.json`` and ``turntable.png`` (5 rotations side by side).
 
-Texture coordinates: the texture is indexed by the spherical UV of the reference
-sphere (``u = atan2(y, x) / pi``, ``v = 2 acos(z / |p|) / pi - 1``). Faces that cross
-the seam get their negative-u corners duplicated at ``u + 2`` (the texture repeats,
-the glTF default), and corners at the poles take the mean u of their face, so the
-exported mesh has ``V + extra`` vertices (``Reconstruction.num_export_verts``).
+Input. Images are decoded with their EXIF orientation applied (what a photo viewer
+shows, so a bbox or mask drawn there lines up). Grey, palette and CMYK images become
+RGB; 16-bit images are scaled by 65535; transparent images (RGBA, LA, palette with
+transparency) are composited on black, the value the crops have outside the image.
+The crop follows preprocessing exactly (:func:`pipeline.data.preprocess.square_box`
+and the same PIL bilinear resize on 8-bit RGB), with the *train / validation* padding
+:data:`PAD_FACTOR` = 0.05 around a bbox (from ``--bbox``, or the tight box of
+``--mask``). The official test crops use no padding, but they come from annotated
+boxes; a user's box comes from a detector or by hand, and the network was trained
+on 0.05-padded crops, so we pad like the training / validation data. Without a bbox
+the whole image is the box, squared around its centre, unpadded.
+
+Mesh frame. The model's canonical frame is the camera's (x right, y down, z away from
+the viewer). glTF (and most OBJ viewers) are y-up with the viewer on +z, so the
+exported files hold ``diag(1, -1, -1) @ v`` (a 180 degree turn about x: a proper
+rotation, winding and outward normals are kept); a default glTF viewer then shows
+the object as the model's identity camera sees it. ``pose.json`` gives the camera
+of the *exported* vertices (``q_wxyz``, so ``project(mesh_verts, s, t, q)`` is the
+model's projection) and the model-frame ``q_wxyz_model``; ``s_px`` / ``t_px`` are the
+same camera in source pixels (``u = s_px (R v)_x + t_px_x``, 0 = left image edge).
+
+Texture coordinates (seam-safe). The texture is indexed by the spherical UV of the
+reference sphere (``u = atan2(y, x) / pi``, ``v = 2 acos(z / |p|) / pi - 1``,
+``grid_sample(align_corners=True)``: u = -1 and u = +1 are the centres of the first
+and last columns, which lie on the same meridian). ``texture.png`` is the model's
+texture without its last column, so it tiles with period one image width, and the
+exported texel centres match the model's. Faces crossing the seam get their
+negative-u corners duplicated at ``u + 2`` (one period further; glTF's default
+sampler and OBJ viewers repeat the texture), and corners at the poles (where u is
+undefined) take the mean u of their face's other corners, so the exported mesh has
+``V + extra`` vertices (``Reconstruction.num_export_verts``); its first ``V`` rows are
+the model's vertices. ``vt`` is the OBJ / trimesh convention (v = 0 at the bottom of
+the image); trimesh writes glTF's top-down ``1 - v``.
 """
 
 from __future__ import annotations
@@ -22,21 +50,35 @@ import math
 import os
 import shutil
 import tempfile
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Iterable, Optional, Sequence
 
 import numpy as np
 import torch
-import torch.nn.functional as F
-from PIL import Image, UnidentifiedImageError
+from PIL import Image, ImageOps, UnidentifiedImageError
 
 from pipeline.evaluate import render_turntable
-from pipeline.geometry import quaternion_to_euler
+from pipeline.geometry import hamilton_product, quaternion_to_euler
 from pipeline.model import MCMR
 
-IMAGE_SUFFIXES = {".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp", ".gif", ".ppm"}
+IMAGE_SUFFIXES = {
+    ".png",
+    ".jpg",
+    ".jpeg",
+    ".bmp",
+    ".tif",
+    ".tiff",
+    ".webp",
+    ".gif",
+    ".ppm",
+}
 MAX_PIXELS = 64_000_000  # refuse larger images (decompression bombs, 8k x 8k)
+PAD_FACTOR = 0.05  # bbox padding: train / validation crops (module docstring)
+# Canonical (y down, z away) -> export (y up, z toward the viewer): 180 deg about x.
+EXPORT_AXES = (1.0, -1.0, -1.0)
+_Q_EXPORT = (0.0, 1.0, 0.0, 0.0)  # (w, x, y, z) of that rotation
+_SIXTEEN_BIT = ("I;16", "I;16B", "I;16L", "I;16N")
 
 
 class ReconstructError(ValueError):
@@ -48,15 +90,16 @@ class Reconstruction:
     """One reconstructed object.
 
     Attributes:
-        verts: (V, 3) float, predicted shape in the canonical frame.
+        verts: (V, 3) float, predicted shape in the canonical (model) frame.
         faces: (F, 3) long.
         texture: (3, Ht, Wt) float in [0, 1], spherical-UV texture image.
         sphere_verts: (V, 3) float, reference sphere (texture coordinates).
         s: scale; t: (2,) translation; q: (4,) quaternion (w, x, y, z), in the crop's
-            normalised coordinates.
+            normalised coordinates, for ``verts``.
         weights: (S,) meanshape weights.
         crop_box: (x0, y0, x1, y1) square crop in source pixels.
         source: the input file, when there is one.
+        image_size: (width, height) of the source image, when known.
     """
 
     verts: torch.Tensor
@@ -68,57 +111,134 @@ class Reconstruction:
     q: list[float]
     weights: list[float]
     crop_box: tuple[float, float, float, float]
-    source: Optional[str] = None
+    source: str | None = None
+    image_size: tuple[int, int] | None = None
+
+    @property
+    def num_export_verts(self) -> int:
+        """Vertex count of the exported mesh (V plus seam / pole duplicates)."""
+        return int(export_uv(self.verts, self.faces, self.sphere_verts)[0].shape[0])
 
     def pose(self) -> dict:
-        """Camera and viewpoint angles (degrees) as a JSON-ready dict."""
-        az, el, roll = quaternion_to_euler(torch.tensor(self.q)[None])
+        """Camera and viewpoint angles (degrees) as a JSON-ready dict (module docstring)."""
+        q_model = torch.tensor(self.q, dtype=torch.float64)
+        q_export = hamilton_product(
+            q_model, torch.tensor(_Q_EXPORT, dtype=torch.float64)
+        )
+        az, el, roll = quaternion_to_euler(q_model[None].float())
+        x0, y0, x1, _ = self.crop_box
+        half = (x1 - x0) / 2
         return {
-            "s": self.s, "t": self.t, "q_wxyz": self.q,
-            "azimuth_deg": math.degrees(float(az)), "elevation_deg": math.degrees(float(el)),
-            "roll_deg": math.degrees(float(roll)), "crop_box_xyxy": list(self.crop_box),
-            "convention": "p = s * (R(q) v)[:2] + t in the crop's [-1, 1] coordinates, x right, y down",
+            "s": self.s,
+            "t": list(self.t),
+            "q_wxyz": q_export.tolist(),
+            "q_wxyz_model": list(self.q),
+            "s_px": self.s * half,
+            "t_px": [x0 + (self.t[0] + 1) * half, y0 + (self.t[1] + 1) * half],
+            "azimuth_deg": math.degrees(float(az)),
+            "elevation_deg": math.degrees(float(el)),
+            "roll_deg": math.degrees(float(roll)),
+            "crop_box_xyxy": list(self.crop_box),
+            "image_size_wh": None if self.image_size is None else list(self.image_size),
+            "source": self.source,
+            "convention": (
+                "p = s * (R(q) v)[:2] + t in the crop's [-1, 1] coordinates (x right, y down); "
+                "source pixel = crop_box[:2] + (p + 1) / 2 * side, i.e. s_px * (R(q) v)[:2] + t_px; "
+                "q_wxyz is for the exported mesh (y up), q_wxyz_model for the model frame "
+                "(y down) = q_wxyz * (0, 1, 0, 0); angles are of q_wxyz_model"
+            ),
         }
 
 
-def load_image(path: str | os.PathLike) -> np.ndarray:
-    """Decode a user image to (H, W, 3) float32 in [0, 1].
+# ----------------------------------------------------------------------------- input
 
-    Grey, palette, RGBA (composited on black, as the crops' background) and 16-bit
-    images are converted; an image above ``MAX_PIXELS`` or an unreadable / empty file
-    raises :class:`ReconstructError` naming it.
-    """
+
+def _open(path: str | os.PathLike, what: str = "image") -> Image.Image:
+    """Decode a file (EXIF orientation applied); every failure names the file."""
     path = Path(path)
-    if not path.is_file():
+    if not path.exists():
         raise ReconstructError(f"{path}: no such file")
+    if not path.is_file():
+        raise ReconstructError(f"{path}: not a file")
     if path.stat().st_size == 0:
         raise ReconstructError(f"{path}: empty file")
     try:
         with Image.open(path) as im:
             if im.width * im.height > MAX_PIXELS:
                 raise ReconstructError(
-                    f"{path}: image too large ({im.width} x {im.height} > {MAX_PIXELS} pixels); downscale it first"
+                    f"{path}: {what} too large ({im.width} x {im.height} > {MAX_PIXELS} "
+                    "pixels); downscale it first"
                 )
             im.load()
-            if im.mode in ("I;16", "I;16B", "I;16L", "I", "F"):
-                a = np.asarray(im, dtype=np.float32)
-                hi = 65535.0 if im.mode.startswith("I;16") or a.max() > 255 else 255.0
-                a = np.repeat((a / hi)[..., None], 3, -1)
-            elif im.mode in ("RGBA", "LA", "PA") or (im.mode == "P" and "transparency" in im.info):
-                rgba = np.asarray(im.convert("RGBA"), dtype=np.float32) / 255.0
-                a = rgba[..., :3] * rgba[..., 3:]
-            else:
-                a = np.asarray(im.convert("RGB"), dtype=np.float32) / 255.0
+            out = ImageOps.exif_transpose(im)
+            out = out if out is not im else im.copy()
     except ReconstructError:
         raise
-    except (UnidentifiedImageError, OSError, SyntaxError, ValueError, Image.DecompressionBombError) as e:
-        raise ReconstructError(f"{path}: not a readable image ({e})") from None
-    if a.shape[0] == 0 or a.shape[1] == 0:
-        raise ReconstructError(f"{path}: image has no pixels")
-    return np.ascontiguousarray(a[..., :3])
+    except Image.DecompressionBombError as e:
+        raise ReconstructError(
+            f"{path}: {what} too large ({e}); downscale it first"
+        ) from None
+    except (UnidentifiedImageError, OSError, SyntaxError, ValueError, EOFError) as e:
+        raise ReconstructError(f"{path}: not a readable {what} ({e})") from None
+    if out.width == 0 or out.height == 0:
+        raise ReconstructError(f"{path}: {what} has no pixels")
+    return out
 
 
-def mask_bbox(mask: np.ndarray, name: str = "mask") -> tuple[float, float, float, float]:
+def _to_array(im: Image.Image) -> np.ndarray:
+    """(H, W, 3) uint8 for 8-bit images, float32 in [0, 1] for 16-bit / float ones."""
+    if im.mode in _SIXTEEN_BIT or im.mode in ("I", "F"):
+        a = np.asarray(im, dtype=np.float32)
+        if im.mode == "F":
+            hi = 1.0 if a.max(initial=0) <= 1 else 255.0
+        elif im.mode in _SIXTEEN_BIT or a.max(initial=0) > 255:
+            hi = 65535.0  # 'I' is how older Pillows open 16-bit PNGs
+        else:
+            hi = 255.0
+        return np.repeat(np.clip(a / hi, 0, 1)[..., None], 3, -1)
+    if im.mode in ("RGBA", "LA", "PA", "La", "RGBa") or (
+        im.mode == "P" and "transparency" in im.info
+    ):
+        rgba = np.asarray(im.convert("RGBA"), dtype=np.uint16)
+        # straight alpha over black (the crops' value outside the image), rounded
+        return ((rgba[..., :3] * rgba[..., 3:] + 127) // 255).astype(np.uint8)
+    return np.asarray(im.convert("RGB"), dtype=np.uint8)
+
+
+def load_image(path: str | os.PathLike) -> np.ndarray:
+    """Decode a user image to (H, W, 3) float32 in [0, 1].
+
+    Grey, palette, CMYK, RGBA (composited on black, as the crops' background) and
+    16-bit images are converted; the EXIF orientation is applied. An image above
+    ``MAX_PIXELS`` or an unreadable / empty file raises :class:`ReconstructError`
+    naming it.
+    """
+    a = _to_array(_open(path))
+    return a.astype(np.float32) / 255.0 if a.dtype == np.uint8 else a
+
+
+def load_mask(path: str | os.PathLike) -> np.ndarray:
+    """Read a mask image (0/255 or 0/1, any depth; alpha if it has one) as (H, W) bool."""
+    im = _open(path, "mask")
+    if im.mode in ("RGBA", "LA", "PA") or (
+        im.mode == "P" and "transparency" in im.info
+    ):
+        a = np.asarray(im.convert("RGBA"))[..., 3]
+        if a.min() == a.max():  # opaque: use the colours
+            a = np.asarray(im.convert("L"))
+    elif im.mode in _SIXTEEN_BIT or im.mode in ("I", "F"):
+        a = np.asarray(im, dtype=np.float64)
+    else:
+        a = np.asarray(im.convert("L"))
+    hi = float(a.max(initial=0))
+    # 0/1 files are binary already; otherwise threshold at half the full scale
+    thr = 0.5 if hi <= 1 else (32767.5 if hi > 255 else 127.5)
+    return a > thr
+
+
+def mask_bbox(
+    mask: np.ndarray, name: str = "mask"
+) -> tuple[float, float, float, float]:
     """Tight bbox (x0, y0, x1, y1) of a binary mask, continuous pixel coordinates."""
     ys, xs = np.nonzero(mask)
     if len(xs) == 0:
@@ -126,51 +246,74 @@ def mask_bbox(mask: np.ndarray, name: str = "mask") -> tuple[float, float, float
     return float(xs.min()), float(ys.min()), float(xs.max() + 1), float(ys.max() + 1)
 
 
-def crop_image(image: np.ndarray, bbox: Optional[Sequence[float]], size: int, name: str = "image",
-               pad_factor: float = 0.05) -> tuple[torch.Tensor, tuple[float, float, float, float]]:
-    """Square crop around ``bbox`` (padded), zero fill outside, resized to ``size``.
+def crop_image(
+    image: np.ndarray,
+    bbox: Sequence[float] | None,
+    size: int,
+    name: str = "image",
+    pad_factor: float = PAD_FACTOR,
+) -> tuple[torch.Tensor, tuple[float, float, float, float]]:
+    """Square crop around ``bbox`` as preprocessing makes it, zero fill outside.
+
+    The box is :func:`pipeline.data.preprocess.square_box` (padded by
+    ``pad_factor``, squared, whole pixels); the crop is PIL's antialiased bilinear
+    resize of the 8-bit image, as in preprocessing, so crop pixel centre ``j`` lies
+    at source ``x0 + (j + 0.5) * side / size``.
 
     Args:
-        image: (H, W, 3) float.
-        bbox: (x0, y0, x1, y1) source pixels, or None = the whole image.
+        image: (H, W, 3) uint8, or float in [0, 1] (quantised to 8 bits, like the
+            training crops).
+        bbox: (x0, y0, x1, y1) source pixels, or None = the whole image (unpadded).
         size: output side R.
         name: for error messages.
-        pad_factor: padding as in preprocessing.
+        pad_factor: padding of a given bbox, a fraction of its width / height per side.
 
     Returns:
-        (3, R, R) float crop and the square box (x0, y0, x1, y1).
+        (3, R, R) float crop in [0, 1] and the square box (x0, y0, x1, y1).
+
+    Raises:
+        ReconstructError: a non-finite or empty bbox, or one that misses the image.
     """
+    from pipeline.data.preprocess import square_box  # lazy: pulls in pandas
+
+    image = np.asarray(image)
+    if image.ndim != 3 or image.shape[-1] != 3:
+        raise ReconstructError(
+            f"{name}: expected an (H, W, 3) image, got shape {image.shape}"
+        )
     h, w = image.shape[:2]
     if bbox is None:
-        bbox = (0.0, 0.0, float(w), float(h))
-    x0, y0, x1, y1 = (float(v) for v in bbox)
+        bbox, pad_factor = (0.0, 0.0, float(w), float(h)), 0.0
+    try:
+        x0, y0, x1, y1 = (float(v) for v in bbox)
+    except (TypeError, ValueError):
+        raise ReconstructError(
+            f"{name}: bad bbox {bbox!r} (need x0,y0,x1,y1)"
+        ) from None
     if not all(math.isfinite(v) for v in (x0, y0, x1, y1)) or x1 <= x0 or y1 <= y0:
-        raise ReconstructError(f"{name}: bad bbox {tuple(bbox)} (need x0 < x1, y0 < y1)")
-    if x1 <= 0 or y1 <= 0 or x0 >= w or y0 >= h or x0 < -0.5 * w or y0 < -0.5 * h or x1 > 1.5 * w or y1 > 1.5 * h:
-        raise ReconstructError(f"{name}: bbox {tuple(bbox)} lies outside the {w} x {h} image")
-    bw, bh = x1 - x0, y1 - y0
-    x0, x1, y0, y1 = x0 - pad_factor * bw, x1 + pad_factor * bw, y0 - pad_factor * bh, y1 + pad_factor * bh
-    side = max(x1 - x0, y1 - y0)
-    cx, cy = (x0 + x1) / 2, (y0 + y1) / 2
-    box = (cx - side / 2, cy - side / 2, cx + side / 2, cy + side / 2)
-    img = torch.from_numpy(image).permute(2, 0, 1)[None]  # (1, 3, H, W)
-    # Sample the crop with an affine grid (zeros outside), area-like via antialias resize first.
-    scale = side / size
-    if scale > 2:
-        small = F.interpolate(img, size=(max(1, round(h / scale * 2)), max(1, round(w / scale * 2))),
-                              mode="bilinear", antialias=True, align_corners=False)
-    else:
-        small = img
-    gx = (torch.arange(size, dtype=torch.float32) + 0.5) / size * side + box[0]  # source pixels
-    gy = (torch.arange(size, dtype=torch.float32) + 0.5) / size * side + box[1]
-    yy, xx = torch.meshgrid(gy, gx, indexing="ij")
-    grid = torch.stack([2 * xx / w - 1, 2 * yy / h - 1], -1)[None]  # (1, R, R, 2)
-    crop = F.grid_sample(small, grid, mode="bilinear", padding_mode="zeros", align_corners=False)
-    return crop[0].clamp(0, 1), box
+        raise ReconstructError(
+            f"{name}: bad bbox {tuple(bbox)} (need x0 < x1, y0 < y1)"
+        )
+    if x1 <= 0 or y1 <= 0 or x0 >= w or y0 >= h:
+        raise ReconstructError(
+            f"{name}: bbox {tuple(bbox)} lies outside the {w} x {h} image"
+        )
+    box = square_box((x0, y0, x1, y1), pad_factor)
+    if image.dtype != np.uint8:
+        image = (np.clip(image, 0, 1) * 255 + 0.5).astype(np.uint8)
+    pil = Image.fromarray(np.ascontiguousarray(image), mode="RGB")
+    crop = pil.crop(box).resize((size, size), Image.BILINEAR, reducing_gap=3.0)
+    out = torch.from_numpy(np.asarray(crop).copy()).permute(2, 0, 1).float() / 255.0
+    return out, tuple(float(b) for b in box)
 
 
-@torch.no_grad()
-def reconstruct_batch(model: MCMR, crops: torch.Tensor, boxes, sources=None) -> list[Reconstruction]:
+# ----------------------------------------------------------------------------- model
+
+
+@torch.no_grad()  # not inference_mode: callers may edit the returned tensors in place
+def reconstruct_batch(
+    model: MCMR, crops: torch.Tensor, boxes, sources=None, image_sizes=None
+) -> list[Reconstruction]:
     """Run the model on prepared crops.
 
     Args:
@@ -178,25 +321,45 @@ def reconstruct_batch(model: MCMR, crops: torch.Tensor, boxes, sources=None) -> 
         crops: (N, 3, R, R) float in [0, 1].
         boxes: N crop boxes.
         sources: N file names (or None).
+        image_sizes: N source (width, height) (or None).
 
     Returns:
         N :class:`Reconstruction`.
+
+    Raises:
+        ReconstructError: the model predicted non-finite values (names the source).
     """
     model.eval()
     device = next(model.parameters()).device
     out = model(crops.to(device))
+    faces, sphere = model.faces.cpu(), model.sphere_verts.cpu()
     recs = []
     for i in range(crops.shape[0]):
-        recs.append(Reconstruction(
-            verts=out.verts[i].cpu(), faces=model.faces.cpu(), texture=out.texture[i].cpu(),
-            sphere_verts=model.sphere_verts.cpu(), s=float(out.cam.s[i, 0]), t=out.cam.t[i].tolist(),
-            q=out.cam.q[i].tolist(), weights=out.weights[i].tolist(), crop_box=tuple(boxes[i]),
-            source=None if sources is None else str(sources[i]),
-        ))
+        name = "image" if sources is None else str(sources[i])
+        parts = (out.verts[i], out.texture[i], out.cam.s[i], out.cam.t[i], out.cam.q[i])
+        if not all(bool(torch.isfinite(x).all()) for x in parts):
+            raise ReconstructError(f"{name}: the model predicted non-finite values")
+        recs.append(
+            Reconstruction(
+                verts=out.verts[i].float().cpu().clone(),
+                faces=faces,
+                texture=out.texture[i].float().cpu().clone(),
+                sphere_verts=sphere,
+                s=float(out.cam.s[i, 0]),
+                t=out.cam.t[i].tolist(),
+                q=out.cam.q[i].tolist(),
+                weights=out.weights[i].tolist(),
+                crop_box=tuple(boxes[i]),
+                source=None if sources is None else str(sources[i]),
+                image_size=None if image_sizes is None else tuple(image_sizes[i]),
+            )
+        )
     return recs
 
 
-def reconstruct(model: MCMR, image, bbox: Optional[Sequence[float]] = None, mask=None) -> Reconstruction:
+def reconstruct(
+    model: MCMR, image, bbox: Sequence[float] | None = None, mask=None
+) -> Reconstruction:
     """Reconstruct one image (a path, an (H, W, 3) array in [0, 1] / uint8, or a PIL image).
 
     Args:
@@ -212,21 +375,27 @@ def reconstruct(model: MCMR, image, bbox: Optional[Sequence[float]] = None, mask
     arr = _as_array(image, name)
     bbox = _bbox_from(arr, bbox, mask, name)
     crop, box = crop_image(arr, bbox, model.config.image_size, name)
-    return reconstruct_batch(model, crop[None], [box], [name])[0]
+    size = (arr.shape[1], arr.shape[0])
+    return reconstruct_batch(model, crop[None], [box], [name], [size])[0]
 
 
 def _as_array(image, name: str) -> np.ndarray:
     if isinstance(image, (str, os.PathLike)):
-        return load_image(image)
+        return _to_array(_open(image))
     if isinstance(image, Image.Image):
-        return np.asarray(image.convert("RGB"), dtype=np.float32) / 255.0
+        return _to_array(image)
     a = np.asarray(image)
     if a.ndim == 2:
         a = np.repeat(a[..., None], 3, -1)
     if a.ndim != 3 or a.shape[-1] not in (3, 4):
-        raise ReconstructError(f"{name}: expected an (H, W, 3) image, got shape {a.shape}")
-    a = a[..., :3]
-    return (a.astype(np.float32) / 255.0) if a.dtype == np.uint8 else a.astype(np.float32)
+        raise ReconstructError(
+            f"{name}: expected an (H, W, 3) image, got shape {a.shape}"
+        )
+    if a.shape[-1] == 4:  # straight alpha over black, as for files
+        alpha = a[..., 3:].astype(np.float32) / (255.0 if a.dtype == np.uint8 else 1.0)
+        a = a[..., :3].astype(np.float32) * alpha
+        return (a / 255.0 if image.dtype == np.uint8 else a).astype(np.float32)
+    return a if a.dtype == np.uint8 else a.astype(np.float32)
 
 
 def _bbox_from(arr: np.ndarray, bbox, mask, name: str):
@@ -235,58 +404,153 @@ def _bbox_from(arr: np.ndarray, bbox, mask, name: str):
     if mask is None:
         return None
     if isinstance(mask, (str, os.PathLike)):
-        m = load_image(mask)[..., 0] > 0.5
-        mname = str(mask)
+        m, mname = load_mask(mask), str(mask)
     else:
-        m, mname = np.asarray(mask) > 0.5 if np.asarray(mask).dtype != bool else np.asarray(mask), "mask"
+        a = np.asarray(mask)
+        m, mname = (a if a.dtype == bool else a > 0.5), "mask"
     if m.shape[:2] != arr.shape[:2]:
-        raise ReconstructError(f"{mname}: mask is {m.shape[1]} x {m.shape[0]}, image {name} is {arr.shape[1]} x {arr.shape[0]}")
+        raise ReconstructError(
+            f"{mname}: mask is {m.shape[1]} x {m.shape[0]} but image {name} is "
+            f"{arr.shape[1]} x {arr.shape[0]}"
+        )
     return mask_bbox(m, mname)
 
 
-def export_uv(verts: torch.Tensor, faces: torch.Tensor, sphere: torch.Tensor):
+# ----------------------------------------------------------------------------- export
+
+
+def export_uv(
+    verts: torch.Tensor,
+    faces: torch.Tensor,
+    sphere: torch.Tensor,
+    texture_hw: tuple[int, int] | None = None,
+):
     """Seam-safe per-vertex UVs for export (module docstring).
 
+    Args:
+        verts: (V, 3) float.
+        faces: (F, 3) long.
+        sphere: (V, 3) float, the reference sphere.
+        texture_hw: (Ht, Wt) of the model texture; with it the UVs hit the texel
+            centres of the exported texture (:func:`export_texture`, width Wt - 1)
+            exactly; without it, the continuous ``((u + 1) / 2, 1 - (v + 1) / 2)``.
+
     Returns:
-        verts_out (V2, 3), faces_out (F, 3), uv (V2, 2) in [0, 2] x [0, 1] (OBJ v up).
+        verts_out (V2, 3) (the first V rows are ``verts``), faces_out (F, 3), uv
+        (V2, 2) in the OBJ convention (v = 0 at the image bottom); u lies in
+        [0, 1 + one face width] (seam faces reach past 1: the texture repeats).
     """
-    p = sphere / sphere.norm(dim=-1, keepdim=True).clamp_min(1e-12)
+    n_verts = verts.shape[0]
+    faces = faces.long()
+    p = sphere.double() / sphere.double().norm(dim=-1, keepdim=True).clamp_min(1e-12)
     u = torch.atan2(p[:, 1], p[:, 0]) / math.pi  # (V,) in [-1, 1]
     v = 2 * torch.acos(p[:, 2].clamp(-1, 1)) / math.pi - 1  # -1 = +Z pole = top row
+    pole = (p[:, 0] ** 2 + p[:, 1] ** 2) < 1e-12  # (V,) u undefined
     fu = u[faces].clone()  # (F, 3)
-    pole = (p[faces, 2].abs() > 1 - 1e-6)
-    cross = (fu.max(1).values - fu.min(1).values) > 1.0
-    fu[cross] = torch.where(fu[cross] < 0, fu[cross] + 2, fu[cross])
-    for k in range(3):  # pole corners: mean u of the other two corners
-        others = [j for j in range(3) if j != k]
-        fu[pole[:, k], k] = fu[pole[:, k]][:, others].mean(1)
-    fv = v[faces]
-    # Corners whose (u) differs from the vertex's own u need their own vertex.
-    new_verts, new_uv, new_faces = [verts], [torch.stack([u, v], -1)], faces.clone()
-    key_to_index: dict[tuple[int, float], int] = {}
-    nxt = verts.shape[0]
-    changed = (fu - u[faces]).abs() > 1e-7
-    for f, k in changed.nonzero().tolist():
-        vid = int(faces[f, k])
-        key = (vid, round(float(fu[f, k]), 6))
-        if key not in key_to_index:
-            key_to_index[key] = nxt
-            new_verts.append(verts[vid][None])
-            new_uv.append(torch.tensor([[float(fu[f, k]), float(fv[f, k])]]))
-            nxt += 1
-        new_faces[f, k] = key_to_index[key]
-    uv = torch.cat(new_uv)
-    uv_tex = torch.stack([(uv[:, 0] + 1) / 2, 1 - (uv[:, 1] + 1) / 2], -1)  # OBJ: v = 0 at the bottom
-    return torch.cat(new_verts), new_faces, uv_tex
+    fpole = pole[faces]  # (F, 3)
+    # Seam: a face spanning more than half the circle in u wraps around u = +-1.
+    lo = torch.where(fpole, math.inf, fu).min(1).values
+    hi = torch.where(fpole, -math.inf, fu).max(1).values
+    cross = (hi - lo) > 1.0  # (F,)
+    fu = torch.where(cross[:, None] & (fu < 0) & ~fpole, fu + 2, fu)
+    # Pole corners: the mean u of the face's non-pole corners.
+    w = (~fpole).double()
+    mean_u = (fu * w).sum(1) / w.sum(1).clamp_min(1)
+    fu = torch.where(fpole, mean_u[:, None], fu)
+    # One exported vertex per distinct (vertex, u); a vertex keeps its own slot for its
+    # own u, or (a pole) for its first distinct u, so no slot is left unreferenced.
+    vid = faces.reshape(-1)  # (3F,)
+    cu = fu.reshape(-1)
+    key = torch.round(cu * 1e6).long()
+    own = key == torch.round(u[vid] * 1e6).long()
+    uniq, inv = torch.unique(
+        torch.stack([vid[~own], key[~own]], 1), dim=0, return_inverse=True
+    )
+    has_own = torch.zeros(n_verts, dtype=torch.bool)
+    has_own[vid[own]] = True
+    first = torch.ones(uniq.shape[0], dtype=torch.bool)
+    first[1:] = uniq[1:, 0] != uniq[:-1, 0]
+    reuse = first & ~has_own[uniq[:, 0]]
+    slot = torch.empty(uniq.shape[0], dtype=torch.long)
+    slot[reuse] = uniq[reuse, 0]
+    n_new = int((~reuse).sum())
+    slot[~reuse] = n_verts + torch.arange(n_new)
+    new_faces = vid.clone()
+    new_faces[~own] = slot[inv]
+    uv_all = torch.cat([torch.stack([u, v], -1), torch.zeros(n_new, 2, dtype=u.dtype)])
+    src = torch.cat([torch.arange(n_verts), uniq[~reuse, 0]])  # (V2,) source vertex
+    uv_all[slot, 0] = uniq[:, 1].double() / 1e6
+    uv_all[:, 1] = v[src]
+    verts_out = verts[src]
+    uu, vv = uv_all.unbind(-1)
+    if texture_hw is None:
+        s, t_down = (uu + 1) / 2, (vv + 1) / 2
+    else:
+        ht, wt = texture_hw
+        # model column j (u = -1 + 2j / (Wt - 1)) -> centre of exported column j of
+        # Wt - 1, i.e. s = (j + 0.5) / (Wt - 1); rows likewise with Ht rows.
+        s = (uu + 1) / 2 + 0.5 / (wt - 1)
+        t_down = ((vv + 1) / 2 * (ht - 1) + 0.5) / ht
+    uv_tex = torch.stack([s, 1 - t_down], -1).to(
+        verts.dtype if verts.is_floating_point() else torch.float32
+    )
+    return verts_out, new_faces.view(-1, 3), uv_tex
+
+
+def export_texture(texture: torch.Tensor) -> Image.Image:
+    """The texture image as exported: (3, Ht, Wt) -> RGB PIL image of Ht x (Wt - 1).
+
+    The last column repeats the seam meridian of the first (u = +1 = u = -1), so it
+    is dropped and the image tiles with period one width (module docstring).
+    """
+    a = texture[:, :, :-1].permute(1, 2, 0).clamp(0, 1).numpy()
+    return Image.fromarray((a * 255 + 0.5).astype(np.uint8), mode="RGB")
+
+
+def _obj_text(verts: np.ndarray, uv: np.ndarray, faces: np.ndarray) -> str:
+    lines = [
+        "# MCMR reconstruction (y up; vt: v = 0 at the bottom of texture.png)",
+        "mtllib mesh.mtl",
+        "usemtl material0",
+    ]
+    lines += [f"v {x:.6f} {y:.6f} {z:.6f}" for x, y, z in verts.tolist()]
+    lines += [f"vt {a:.6f} {b:.6f}" for a, b in uv.tolist()]
+    lines += [f"f {a}/{a} {b}/{b} {c}/{c}" for a, b, c in (faces + 1).tolist()]
+    return "\n".join(lines) + "\n"
+
+
+_MTL = """# MCMR reconstruction
+newmtl material0
+Ka 0.000000 0.000000 0.000000
+Kd 1.000000 1.000000 1.000000
+Ks 0.000000 0.000000 0.000000
+Ns 1.000000
+d 1.000000
+illum 1
+map_Kd texture.png
+"""
 
 
 def _atomic_dir(target: Path):
     target.parent.mkdir(parents=True, exist_ok=True)
-    return Path(tempfile.mkdtemp(dir=target.parent, prefix=f".{target.name}.tmp-"))
+    tmp = Path(tempfile.mkdtemp(dir=target.parent, prefix=f".{target.name}.tmp-"))
+    umask = os.umask(0)
+    os.umask(umask)
+    tmp.chmod(0o777 & ~umask)  # mkdtemp makes 0700; the output is an ordinary folder
+    return tmp
 
 
-def export(rec: Reconstruction, out_dir: str | os.PathLike, turntable_size: int = 256) -> Path:
-    """Write the mesh files, pose, weights and turntable of one reconstruction (atomically).
+def export(
+    rec: Reconstruction, out_dir: str | os.PathLike, turntable_size: int = 256
+) -> Path:
+    """Write the mesh files, pose, weights and turntable of one reconstruction.
+
+    The folder is written under a temporary name and swapped in when complete.
+
+    Args:
+        rec: the reconstruction.
+        out_dir: the folder (replaced if it exists).
+        turntable_size: side of each turntable view in pixels (0: no turntable).
 
     Returns:
         The folder.
@@ -296,37 +560,66 @@ def export(rec: Reconstruction, out_dir: str | os.PathLike, turntable_size: int 
     out_dir = Path(out_dir)
     tmp = _atomic_dir(out_dir)
     try:
-        verts, faces, uv = export_uv(rec.verts, rec.faces, rec.sphere_verts)
-        tex = Image.fromarray((rec.texture.permute(1, 2, 0).clamp(0, 1).numpy() * 255 + 0.5).astype(np.uint8))
+        verts, faces, uv = export_uv(
+            rec.verts, rec.faces, rec.sphere_verts, tuple(rec.texture.shape[1:])
+        )
+        verts = verts * verts.new_tensor(EXPORT_AXES)  # y up (module docstring)
+        v_np, f_np, uv_np = (
+            verts.numpy().astype(np.float64),
+            faces.numpy(),
+            uv.numpy().astype(np.float64),
+        )
+        tex = export_texture(rec.texture)
         tex.save(tmp / "texture.png")
-        material = trimesh.visual.material.SimpleMaterial(image=tex)
-        visual = trimesh.visual.TextureVisuals(uv=uv.numpy(), image=tex, material=material)
-        mesh = trimesh.Trimesh(verts.numpy(), faces.numpy(), visual=visual, process=False)
+        material = trimesh.visual.material.PBRMaterial(
+            name="material0",
+            baseColorTexture=tex,
+            baseColorFactor=[255, 255, 255, 255],
+            metallicFactor=0.0,
+            roughnessFactor=1.0,
+        )
+        visual = trimesh.visual.TextureVisuals(uv=uv_np, material=material)
+        mesh = trimesh.Trimesh(v_np, f_np, visual=visual, process=False)
         (tmp / "mesh.glb").write_bytes(mesh.export(file_type="glb"))
-        obj = mesh.export(file_type="obj", mtl_name="mesh.mtl", include_texture=True, return_texture=True)
-        if isinstance(obj, tuple):
-            obj_text, files = obj
-            for fname, data in files.items():
-                if fname.endswith(".mtl"):
-                    data = data.replace(b"map_Kd material_0.png", b"map_Kd texture.png") if isinstance(data, bytes) else data
-                    (tmp / "mesh.mtl").write_bytes(data if isinstance(data, bytes) else data.encode())
-        else:
-            obj_text = obj
-        (tmp / "mesh.obj").write_text(obj_text if isinstance(obj_text, str) else obj_text.decode())
+        (tmp / "mesh.obj").write_text(_obj_text(v_np, uv_np, f_np))
+        (tmp / "mesh.mtl").write_text(_MTL)
         (tmp / "pose.json").write_text(json.dumps(rec.pose(), indent=2))
-        (tmp / "meanshape_weights.json").write_text(json.dumps(
-            {"weights": rec.weights, "argmax": int(np.argmax(rec.weights))}, indent=2))
-        views = render_turntable(rec.verts[None], rec.faces, turntable_size, texture=rec.texture[None],
-                                 sphere_verts=rec.sphere_verts)[0]  # (5, 3, H, W)
-        strip = torch.cat(list(views), dim=2).permute(1, 2, 0).numpy()
-        Image.fromarray((strip * 255 + 0.5).astype(np.uint8)).save(tmp / "turntable.png")
-        if out_dir.exists():
-            shutil.rmtree(out_dir)
+        (tmp / "meanshape_weights.json").write_text(
+            json.dumps(
+                {"weights": rec.weights, "argmax": int(np.argmax(rec.weights))},
+                indent=2,
+            )
+        )
+        if turntable_size > 0:
+            views = render_turntable(
+                rec.verts[None],
+                rec.faces,
+                turntable_size,
+                texture=rec.texture[None],
+                sphere_verts=rec.sphere_verts,
+            )[0]  # (5, 3, H, W)
+            strip = torch.cat(list(views), dim=2).permute(1, 2, 0).numpy()  # (H, 5W, 3)
+            Image.fromarray((strip * 255 + 0.5).astype(np.uint8)).save(
+                tmp / "turntable.png"
+            )
+        old = None
+        if out_dir.exists() or out_dir.is_symlink():
+            if not out_dir.is_dir():
+                raise ReconstructError(f"{out_dir}: exists and is not a folder")
+            old = Path(
+                tempfile.mkdtemp(dir=out_dir.parent, prefix=f".{out_dir.name}.old-")
+            )
+            os.replace(out_dir, old)
         os.replace(tmp, out_dir)
+        if old is not None:
+            shutil.rmtree(old, ignore_errors=True)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
     return out_dir
+
+
+# ----------------------------------------------------------------------------- files
 
 
 def expand_inputs(inputs: Iterable[str | os.PathLike]) -> list[Path]:
@@ -335,54 +628,119 @@ def expand_inputs(inputs: Iterable[str | os.PathLike]) -> list[Path]:
     for x in inputs:
         p = Path(x)
         if p.is_dir():
-            out += sorted(f for f in p.iterdir() if f.is_file() and f.suffix.lower() in IMAGE_SUFFIXES)
+            out += sorted(
+                f
+                for f in p.iterdir()
+                if f.is_file() and f.suffix.lower() in IMAGE_SUFFIXES
+            )
         else:
             out.append(p)
     return out
 
 
-def reconstruct_files(model: MCMR, inputs: Sequence[str | os.PathLike], out_dir: str | os.PathLike,
-                      bboxes: Optional[dict[str, Sequence[float]]] = None,
-                      masks: Optional[dict[str, str]] = None, batch_size: int = 8,
-                      progress: bool = True) -> tuple[list[Path], list[tuple[str, str]]]:
+def _key(path: str | os.PathLike) -> str:
+    return os.path.normcase(os.path.abspath(os.fspath(path)))
+
+
+def reconstruct_files(
+    model: MCMR,
+    inputs: Sequence[str | os.PathLike],
+    out_dir: str | os.PathLike,
+    bboxes: dict[str, Sequence[float]] | None = None,
+    masks: dict[str, str] | None = None,
+    batch_size: int = 8,
+    progress: bool = True,
+    turntable_size: int = 256,
+) -> tuple[list[Path], list[tuple[str, str]]]:
     """Reconstruct many files with batched inference; bad files are reported, not fatal.
 
     Args:
         model: trained model (on its device).
         inputs: files and folders.
         out_dir: one sub-folder per image (its stem; duplicates get a suffix).
-        bboxes: file -> bbox; masks: file -> mask path.
+        bboxes: file -> bbox; masks: file -> mask path (keys compared as absolute paths).
         batch_size: images per forward pass.
-        progress: tqdm bar.
+        progress: tqdm bar (stderr).
+        turntable_size: side of each turntable view (0: no turntable).
 
     Returns:
         (written folders, [(file, error message)]).
+
+    Raises:
+        ReconstructError: no input at all, a bbox / mask for a file that is not among
+            the inputs, or ``batch_size < 1``.
     """
     from tqdm import tqdm
 
+    if batch_size < 1:
+        raise ReconstructError(f"batch size must be >= 1, got {batch_size}")
     files = expand_inputs(inputs)
+    failed: list[tuple[str, str]] = []
+    for x in inputs:
+        if Path(x).is_dir() and not any(f.parent == Path(x) for f in files):
+            failed.append(
+                (
+                    str(x),
+                    f"{x}: folder has no image files ({', '.join(sorted(IMAGE_SUFFIXES))})",
+                )
+            )
+    if not files and not failed:
+        raise ReconstructError("no input images")
+    known = {_key(f) for f in files}
+    bb = {_key(k): v for k, v in (bboxes or {}).items()}
+    mm = {_key(k): v for k, v in (masks or {}).items()}
+    for what, given in (("bbox", bboxes or {}), ("mask", masks or {})):
+        unknown = [k for k in given if _key(k) not in known]
+        if unknown:
+            raise ReconstructError(
+                f"--{what} given for {', '.join(map(str, unknown))}: not among the input images"
+            )
     out_dir = Path(out_dir)
-    done, failed = [], []
-    names: dict[str, int] = {}
+    done: list[Path] = []
+    used: set[str] = set()
     size = model.config.image_size
-    bar = tqdm(total=len(files), desc="reconstruct", disable=not progress)
+    bar = tqdm(total=len(files), desc="reconstruct", unit="img", disable=not progress)
     for start in range(0, len(files), batch_size):
         chunk = files[start : start + batch_size]
-        crops, boxes, ok = [], [], []
+        crops, boxes, ok, sizes = [], [], [], []
         for f in chunk:
             try:
-                arr = load_image(f)
-                bbox = _bbox_from(arr, (bboxes or {}).get(str(f)), (masks or {}).get(str(f)), str(f))
+                arr = _to_array(_open(f))
+                bbox = _bbox_from(arr, bb.get(_key(f)), mm.get(_key(f)), str(f))
                 crop, box = crop_image(arr, bbox, size, str(f))
-                crops.append(crop), boxes.append(box), ok.append(f)
+                crops.append(crop)
+                boxes.append(box)
+                ok.append(f)
+                sizes.append((arr.shape[1], arr.shape[0]))
             except ReconstructError as e:
                 failed.append((str(f), str(e)))
         if crops:
-            for f, rec in zip(ok, reconstruct_batch(model, torch.stack(crops), boxes, ok)):
-                stem = f.stem
-                names[stem] = names.get(stem, 0) + 1
-                sub = stem if names[stem] == 1 else f"{stem}_{names[stem]}"
-                done.append(export(rec, out_dir / sub))
+            try:
+                recs = reconstruct_batch(model, torch.stack(crops), boxes, ok, sizes)
+            except ReconstructError:  # find the culprit(s) one by one
+                recs = []
+                for i, f in enumerate(ok):
+                    try:
+                        recs += reconstruct_batch(
+                            model, crops[i][None], [boxes[i]], [f], [sizes[i]]
+                        )
+                    except ReconstructError as e:
+                        failed.append((str(f), str(e)))
+                        recs.append(None)
+            for f, rec in zip(ok, recs):
+                if rec is None:
+                    continue
+                sub, k = f.stem, 1
+                while sub in used:
+                    k += 1
+                    sub = f"{f.stem}_{k}"
+                used.add(sub)
+                try:
+                    done.append(export(rec, out_dir / sub, turntable_size))
+                except (OSError, ValueError) as e:
+                    failed.append(
+                        (str(f), f"{f}: could not write {out_dir / sub} ({e})")
+                    )
         bar.update(len(chunk))
     bar.close()
     return done, failed
