@@ -75,7 +75,7 @@ loss:
   flip_predictions: true     # official symmetry trick (mirror GT and predicted cameras)
 
 train:
-  epochs: 12
+  epochs: 10
   batch_size: 16
   # Paper: 1e-4 then 1e-5 over ~150k steps (the paper profile). Adam moves a meanshape vertex
   # by about lr per step, so the cpu profile's few hundred steps need 10x the rate.
@@ -86,9 +86,9 @@ train:
   deterministic: true
   num_workers: 0
   log_every_epochs: 1
-  artifacts_every_epochs: 4
+  artifacts_every_epochs: 2
   amp_bf16: false
-  max_steps_per_epoch: 25    # 0 = whole split; caps CPU cost per setting
+  max_steps_per_epoch: 12    # 0 = whole split; caps CPU cost per setting (cpu: 120 steps)
 
 eval:
   mask_threshold: 0.5        # official code uses > 0 (about 1 px dilation)
