@@ -267,8 +267,9 @@ class _SoftAggregate(torch.autograd.Function):
             for c in range(3):  # channel c of pixel p is at pixn + c HW
                 flat[c * hw :].scatter_add_(0, st.pixn_q, e * colors[c])
             rgb = num.div_(Z.view(n, 1, hw))
-            st.Z, st.rgb, st.e, st.colors = Z, rgb.view(-1), e, colors
+            st.Z, st.e, st.colors = Z, e, colors
             rgb = rgb.view(n, 3, st.height, st.width)
+            ctx.save_for_backward(rgb)  # version check: backward needs it unmodified
         else:
             rgb = alpha.new_zeros(0)
             ctx.mark_non_differentiable(rgb)
@@ -278,6 +279,8 @@ class _SoftAggregate(torch.autograd.Function):
     @torch.autograd.function.once_differentiable
     def backward(ctx, g_alpha, g_rgb):
         st = ctx.st
+        if st.has_color:
+            st.rgb = ctx.saved_tensors[0].reshape(-1)
         M = st.num_faces
         dev, dtype = st.sD.device, st.sD.dtype
         g_face = torch.zeros(9, M, dtype=dtype, device=dev)  # [3 i + c, m]
@@ -676,9 +679,8 @@ def soft_rasterize(
             _color_pairs(st, background, dtype)
     if has_color:
         if face_colors is not None:
-            colors = face_colors.reshape(n * nf, 3).T.index_select(
-                1, st.face_q
-            )  # (3, Q)
+            per_face = face_colors.reshape(n * nf, 3).T  # (3, M)
+            colors = per_face.index_select(1, st.face_q)  # (3, Q)
         else:
             colors = _sphere_uv_planes(
                 texture,

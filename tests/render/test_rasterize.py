@@ -390,3 +390,13 @@ def test_backward_from_one_output_only():
             (rgb if pick == "rgb" else alpha).square().sum().backward()
             grads.append(v.grad)
         torch.testing.assert_close(grads[0], grads[1])
+
+
+def test_inplace_change_of_rgb_is_caught():
+    verts, faces, g = _random_mesh(n=1, nverts=9, nfaces=5, seed=4)
+    verts.requires_grad_(True)
+    colors = torch.rand(1, 5, 3, generator=g, dtype=torch.float64)
+    out = soft_rasterize(verts, faces, face_colors=colors, image_size=8, sigma=5e-3)
+    with pytest.raises(RuntimeError, match="inplace"):
+        out.rgb.mul_(2.0)
+        out.rgb.sum().backward()
