@@ -106,7 +106,11 @@ stages:
         - models/${key}
         - data/preprocessed/${item.dataset}-${item.masks}
         - data/source/${item.dataset}
-      params: [profile, profiles, eval, settings.${key}]
+      params:
+        - profile
+        - profiles
+        - eval
+        - settings.${key}
       outs:
         - reports/eval/${key}
       metrics:

@@ -347,6 +347,11 @@ def params_from_dict(raw: dict, profile: str | None = None, src: str = "params")
         trial = apply_overrides(raw, overrides, src, pname)
         trial["profile"] = pname
         _check_settings_and_build(trial, f"{src} (profile {pname})")
+    for sname, entry in (raw.get("settings") or {}).items():
+        for key in ("dataset", "masks"):
+            if isinstance(entry, dict) and key not in entry:
+                # dvc.yaml's foreach reads these from the raw file, without the defaults
+                raise ParamsError(f"{src}: settings.{sname}.{key}: required (dvc.yaml reads it)")
     resolved = apply_overrides(raw, profiles.get(name, {}) or {}, src, name)
     resolved["profile"] = name
     return _check_settings_and_build(resolved, src)

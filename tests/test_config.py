@@ -77,6 +77,13 @@ def test_bad_params_name_the_key(path, value, message):
         params_from_dict(_with(path, value), src="params.yaml")
 
 
+def test_settings_must_name_dataset_and_masks():
+    raw = yaml.safe_load(yaml.safe_dump(RAW))
+    del raw["settings"]["cub_n1"]["masks"]
+    with pytest.raises(ParamsError, match=r"settings\.cub_n1\.masks: required"):
+        params_from_dict(raw)
+
+
 def test_bad_profile_override_is_named():
     raw = _with("profiles.tiny", {"train.epochs": "x"})
     with pytest.raises(ParamsError, match=r"profile tiny.*train\.epochs: expected int"):
