@@ -335,7 +335,7 @@ def params_from_dict(raw: dict, profile: str | None = None, src: str = "params")
     name = profile or raw.get("profile", "cpu")
     if name not in PROFILES:
         raise ParamsError(f"{src}: profile: expected one of {list(PROFILES)}, got {name!r}")
-    for pname, overrides in profiles.items():
+    for pname, overrides in sorted(profiles.items(), key=lambda kv: kv[0] != name):
         if pname not in PROFILES:
             raise ParamsError(f"{src}: profiles.{pname}: unknown profile")
         if not isinstance(overrides, dict):
