@@ -38,7 +38,7 @@ def grid_image(cells: Sequence[Sequence[np.ndarray]], labels: Sequence[str] | No
     """Compose a labelled grid of images (rows of (3, H, W) float arrays)."""
     rows = len(cells)
     cols = max(len(r) for r in cells)
-    left = 120 if labels else 0
+    left = 180 if labels else 0
     top = 16 if header else 0
     canvas = Image.new("RGB", (left + cols * (cell + BORDER), top + rows * (cell + BORDER)), "white")
     draw = ImageDraw.Draw(canvas)
@@ -46,7 +46,7 @@ def grid_image(cells: Sequence[Sequence[np.ndarray]], labels: Sequence[str] | No
         draw.text((left + j * (cell + BORDER) + 2, 2), h, fill=(0, 0, 0))
     for i, r in enumerate(cells):
         if labels:
-            draw.text((4, top + i * (cell + BORDER) + cell // 2 - 6), labels[i][:18], fill=(0, 0, 0))
+            draw.text((4, top + i * (cell + BORDER) + cell // 2 - 6), labels[i][:28], fill=(0, 0, 0))
         for j, img in enumerate(r):
             tile = Image.fromarray(_to_uint8(img)).resize((cell, cell), Image.BILINEAR)
             canvas.paste(tile, (left + j * (cell + BORDER), top + i * (cell + BORDER)))
@@ -66,7 +66,7 @@ def meanshape_figure(arrays: dict, out: Path, title: str) -> None:
     """Every meanshape (rows) at 5 rotations (columns)."""
     ms = arrays["meanshapes"]  # (S, 5, 3, H, W)
     usage = arrays["weights"].mean(0) if len(arrays["weights"]) else np.zeros(ms.shape[0])
-    labels = [f"{title} #{i} w={usage[i]:.2f}" for i in range(ms.shape[0])]
+    labels = [f"#{i} mean w={usage[i]:.2f}" for i in range(ms.shape[0])]
     save_png(grid_image([list(ms[i]) for i in range(ms.shape[0])], labels), out)
 
 

@@ -48,6 +48,9 @@ def main(name: str) -> None:
         write_json(out / "alias.json", {"alias_of": twin, "reason": "no ImageNet weights: "
                    f"{twin} already trained from scratch with the same setting"})
         write_json(plots, [])
+        tags = {"mcmr.setting": name, "mcmr.alias_of": twin}
+        with stage_run(setting_experiment().get(name, "other"), name, f"train@{name}", digest, tags=tags) as mlflow:
+            mlflow.log_params({"alias_of": twin, "pretrained_used": False})
         print(f"train@{name}: same run as {twin} (no ImageNet weights); nothing to train")
         return
     stamp = out / "params_digest.txt"
