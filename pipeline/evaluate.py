@@ -145,7 +145,7 @@ def measure_performance(model: MCMR, device: torch.device, repeats: int, image_s
     cfg.update(image_size=image_size, imagenet_weights=None)
     net = MCMR(**cfg).to(device).eval()
     params = sum(p.numel() for p in net.parameters())
-    fc = sum(p.numel() for n, p in net.named_parameters() if ".fc." in n or n.endswith("fc.weight") or n.endswith("fc.bias"))
+    fc = sum(p.numel() for n, p in net.named_parameters() if n.startswith("encoder.resnet.fc."))
     x = torch.rand(1, 3, image_size, image_size, device=device)
     if device.type == "cuda":
         torch.cuda.reset_peak_memory_stats(device)
