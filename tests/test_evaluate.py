@@ -1,0 +1,74 @@
+"""evaluate() and the figure builders on a tiny synthetic collection and an untrained model."""
+
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from pipeline.config import EvalParams, SynthParams
+from pipeline.data.loader import CropDataset
+from pipeline.data.masks import import_masks
+from pipeline.data.preprocess import preprocess
+from pipeline.data.synth import generate
+from pipeline.evaluate import evaluate, measure_performance, render_turntable
+from pipeline.figures import meanshape_figure, qualitative_figure, weights_figure
+from pipeline.geometry import icosphere
+from pipeline.model import MCMR
+
+
+@pytest.fixture(scope="module")
+def test_split(tmp_path_factory):
+    root = tmp_path_factory.mktemp("eval")
+    sp = SynthParams(image_height=64, image_width=80, p3d_per_subtype=1, test_fraction=1.0, val_fraction=0.0)
+    generate(root / "src", "p3d", sp, progress=False)
+    import_masks(root / "src", "pointrend", "png", root / "src" / "masks" / "pointrend", root / "masks")
+    preprocess(root / "src", root / "masks", root / "pre", 64, 0.05, progress=False)
+    return root
+
+
+def test_evaluate_reports_every_metric(test_split):
+    classes = ["aeroplane", "car"]
+    ds = CropDataset(test_split / "pre", "test", classes)
+    assert len(ds) == 18  # one instance per sub-type: 8 + 10
+    model = MCMR(num_meanshapes=2, image_size=64, texture_nf=4, deform_hidden=32)
+    params = dataclasses.replace(EvalParams(), latency_repeats=1, qualitative_count=2)
+    res = evaluate(model, ds, test_split / "src", classes, params, measure_perf=False)
+    m = res.metrics
+    for key in ("mask_iou_pred_cam", "mask_iou_gt_cam", "ssim", "iou3d_surface", "iou3d_solid",
+                "cls_acc_majority", "cls_acc_hungarian"):
+        assert 0.0 <= m[key] <= 1.0, key
+    assert m["num_test"] == 18 and m["num_test_with_3d"] == 18
+    assert set(m["per_class"]) == set(classes)
+    assert m["fid"] is None and "Inception" in m["fid_reason"]
+    assert len(m["meanshape_mean_weight"]) == 2 and abs(sum(m["meanshape_mean_weight"]) - 1) < 1e-5
+    assert 0 <= m["pose"]["rotation"] <= 180
+    assert res.figures["meanshapes"].shape == (2, 5, 3, 96, 96)
+    assert res.figures["q_textured"].shape == (2, 5, 3, 96, 96)
+
+
+def test_figures_are_pngs(test_split, tmp_path):
+    classes = ["aeroplane", "car"]
+    ds = CropDataset(test_split / "pre", "test", classes)
+    model = MCMR(num_meanshapes=2, image_size=64, texture_nf=4, deform_hidden=32)
+    params = dataclasses.replace(EvalParams(), qualitative_count=2)
+    figs = evaluate(model, ds, test_split / "src", classes, params, measure_perf=False).figures
+    for fn, name in ((meanshape_figure, "m.png"), (weights_figure, "w.png")):
+        fn(figs, tmp_path / name, "test")
+    qualitative_figure(figs, tmp_path / "q.png")
+    from PIL import Image
+
+    for name in ("m.png", "w.png", "q.png"):
+        im = Image.open(tmp_path / name)
+        assert im.width > 100 and len(np.unique(np.asarray(im.convert("L")))) > 5, name
+
+
+def test_turntable_and_performance():
+    v, f = icosphere(2)
+    out = render_turntable(0.3 * v[None], f, 32)
+    assert out.shape == (1, 5, 3, 32, 32)
+    assert (out < 0.99).any() and (out[..., 0, 0] == 1).all()  # object in the middle, white corners
+    perf = measure_performance(MCMR(num_meanshapes=1, image_size=64), torch.device("cpu"), 1, image_size=64)
+    assert abs(perf["params_m"] - perf["params_m_without_unused_fc"] - 0.513) < 1e-3
+    assert perf["latency_ms_mean"] > 0 and "CPU" in perf["device"]
