@@ -293,10 +293,7 @@ def apply_overrides(raw: dict, overrides: dict[str, Any], src: str, profile: str
             if not isinstance(node.get(part), dict):
                 raise ParamsError(f"{src}: profiles.{profile}.{dotted}: no such section {part!r}")
             node = node[part]
-        if parts[-1] not in node and not (len(parts) > 1 and parts[0] == "settings"):
-            # unknown leaf keys are reported by the schema check below, with this path
-            pass
-        node[parts[-1]] = value
+        node[parts[-1]] = value  # an unknown leaf is reported by the schema check
     return out
 
 

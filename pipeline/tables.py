@@ -427,11 +427,6 @@ def _perf_table(metrics: dict[str, dict], label: str) -> FilledTable:
     return FilledTable("supp_performance", "Parameters, memory and inference time.", header, rows, [n for n in notes if n])
 
 
-def classification_table_extra(metrics: dict[str, dict]) -> list[str]:
-    """Nothing extra for now; kept for symmetry with the other builders."""
-    return []
-
-
 def to_markdown(t: FilledTable) -> str:
     """GitHub Markdown table with caption and notes."""
     lines = [f"### {t.name}", "", t.caption, ""]

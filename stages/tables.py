@@ -5,7 +5,6 @@ from __future__ import annotations
 import json
 import os
 import shutil
-from pathlib import Path
 
 from pipeline.tables import build_tables, summarize_claims, to_csv, to_latex, to_markdown
 from pipeline.reports import write_reports_readme

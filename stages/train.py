@@ -6,10 +6,8 @@ Resumes from models/<setting>/checkpoint.pt when it was made with the same param
 
 from __future__ import annotations
 
-import json
 import shutil
 import sys
-from pathlib import Path
 
 import torch
 

@@ -1,7 +1,6 @@
 """evaluate() and the figure builders on a tiny synthetic collection and an untrained model."""
 
 import dataclasses
-from pathlib import Path
 
 import numpy as np
 import pytest

@@ -287,20 +287,7 @@ def read_image(path: str | os.PathLike, record: Any = None) -> np.ndarray:
         DataError: missing, unreadable or truncated file, naming file, record and
             field ``image``.
     """
-    path = Path(path)
-    if not path.is_file():
-        raise DataError(
-            path, record, "image", "missing image file", reason="missing_image"
-        )
-    try:
-        with Image.open(path) as im:
-            im.load()
-            arr = np.asarray(im.convert("RGB"))
-    except (OSError, SyntaxError, ValueError, Image.DecompressionBombError) as e:
-        raise DataError(
-            path, record, "image", f"unreadable image ({e})", reason="unreadable_image"
-        ) from None
-    return arr
+    return np.asarray(open_image(path, record))
 
 
 def open_image(path: str | os.PathLike, record: Any = None) -> Image.Image:

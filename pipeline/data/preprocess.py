@@ -330,8 +330,6 @@ def preprocess(
                     torch.tensor(out["cam_s"].to_numpy())[:, None],
                     torch.tensor(out[["cam_tx", "cam_ty"]].to_numpy()),
                     box_t,
-                    0,
-                    0,
                 )
                 crop = {
                     "crop_x0": box_t[:, 0],

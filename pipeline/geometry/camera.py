@@ -101,9 +101,7 @@ def ndc_to_pixel(x: torch.Tensor, size: int) -> torch.Tensor:
     return (x + 1.0) * size / 2.0
 
 
-def crop_camera(
-    s: torch.Tensor, t: torch.Tensor, box: torch.Tensor, image_width: int, image_height: int
-):
+def crop_camera(s: torch.Tensor, t: torch.Tensor, box: torch.Tensor):
     """Express a full-image camera in the frame of a square crop.
 
     Cameras of a source image are normalised by the source size per axis
@@ -116,9 +114,6 @@ def crop_camera(
         s: (N, 1) float, scale in source pixels per canonical unit.
         t: (N, 2) float, translation in source pixels (continuous coordinates).
         box: (N, 4) float, crop box (x0, y0, x1, y1) in source pixels, square.
-        image_width: unused, kept for symmetry with callers (the crop may leave
-            the image; padding does not change the camera).
-        image_height: unused, see ``image_width``.
 
     Returns:
         (s, t) normalised to the crop: the camera of the crop image in [-1, 1].

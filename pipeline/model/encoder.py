@@ -91,9 +91,8 @@ class Encoder(nn.Module):
         self.feat_hw = feature_size(image_size)
         self.resnet = torchvision.models.resnet18(weights=None)
         if imagenet_weights is not None:
-            state = torch.load(
-                Path(imagenet_weights), map_location="cpu", weights_only=True
-            )
+            path = Path(imagenet_weights)
+            state = torch.load(path, map_location="cpu", weights_only=True)
             self.resnet.load_state_dict(state)
         self.conv = nn.Sequential(
             nn.Conv2d(512, TEX_FEAT_CHANNELS, kernel_size=4, stride=2, padding=1),

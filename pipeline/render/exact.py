@@ -14,7 +14,7 @@ from typing import NamedTuple
 import torch
 
 from pipeline.geometry.checks import check_shape
-from pipeline.render.rasterize import _face_table, _image_hw, face_pixel_pairs
+from pipeline.render.rasterize import _face_table, _image_hw, check_inputs, face_pixel_pairs
 from pipeline.render.texture import face_sphere_uv_colors
 
 
@@ -67,18 +67,8 @@ def rasterize_exact(
     Raises:
         ValueError: on bad shapes, or ``texture`` without ``sphere_verts``.
     """
-    check_shape(verts, "N V 3", "verts")
-    check_shape(faces, "F 3", "faces")
-    n, num_verts = verts.shape[:2]
-    nf = faces.shape[0]
-    if face_colors is not None:
-        check_shape(face_colors, f"{n} {nf} 3", "face_colors")
-        texture = None
-    if texture is not None:
-        check_shape(texture, f"{n} 3 H W", "texture")
-        if sphere_verts is None:
-            raise ValueError("rasterize_exact: texture needs sphere_verts (V, 3)")
-        check_shape(sphere_verts, f"{num_verts} 3", "sphere_verts")
+    texture = check_inputs("rasterize_exact", verts, faces, face_colors, texture, sphere_verts)
+    n, nf = verts.shape[0], faces.shape[0]
     height, width = _image_hw(image_size)
     device, dtype = verts.device, verts.dtype
     faces = faces.to(device).long()

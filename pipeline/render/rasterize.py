@@ -80,6 +80,34 @@ class RasterOutput(NamedTuple):
     alpha: torch.Tensor
 
 
+def check_inputs(name, verts, faces, face_colors, texture, sphere_verts):
+    """Validate a rasterizer call (shared by the soft and the exact rasterizer).
+
+    Args:
+        name: the caller, for messages.
+        verts: (N, V, 3) float; faces: (F, 3) long; face_colors: (N, F, 3) or None;
+        texture: (N, 3, Ht, Wt) or None; sphere_verts: (V, 3) or None.
+
+    Returns:
+        ``texture``, or None when ``face_colors`` is given (colours win).
+
+    Raises:
+        ValueError: on bad shapes, or ``texture`` without ``sphere_verts``.
+    """
+    check_shape(verts, "N V 3", "verts")
+    check_shape(faces, "F 3", "faces")
+    n, num_verts = verts.shape[:2]
+    if face_colors is not None:
+        check_shape(face_colors, f"{n} {faces.shape[0]} 3", "face_colors")
+        return None
+    if texture is not None:
+        check_shape(texture, f"{n} 3 H W", "texture")
+        if sphere_verts is None:
+            raise ValueError(f"{name}: texture needs sphere_verts (V, 3)")
+        check_shape(sphere_verts, f"{num_verts} 3", "sphere_verts")
+    return texture
+
+
 def _image_hw(image_size) -> tuple[int, int]:
     if isinstance(image_size, int):
         return image_size, image_size
@@ -637,18 +665,8 @@ def soft_rasterize(
         ValueError: on bad shapes or settings, or ``texture`` without
             ``sphere_verts``.
     """
-    check_shape(verts, "N V 3", "verts")
-    check_shape(faces, "F 3", "faces")
-    n, num_verts = verts.shape[:2]
-    nf = faces.shape[0]
-    if face_colors is not None:
-        check_shape(face_colors, f"{n} {nf} 3", "face_colors")
-        texture = None
-    if texture is not None:
-        check_shape(texture, f"{n} 3 H W", "texture")
-        if sphere_verts is None:
-            raise ValueError("soft_rasterize: texture needs sphere_verts (V, 3)")
-        check_shape(sphere_verts, f"{num_verts} 3", "sphere_verts")
+    texture = check_inputs("soft_rasterize", verts, faces, face_colors, texture, sphere_verts)
+    n, nf = verts.shape[0], faces.shape[0]
     if not (sigma > 0 and gamma > 0 and 0 < dist_eps < 0.5 and zfar > znear):
         raise ValueError(
             "soft_rasterize: need sigma > 0, gamma > 0, 0 < dist_eps < 0.5, "
