@@ -240,10 +240,12 @@ def mask_bbox(
     mask: np.ndarray, name: str = "mask"
 ) -> tuple[float, float, float, float]:
     """Tight bbox (x0, y0, x1, y1) of a binary mask, continuous pixel coordinates."""
-    ys, xs = np.nonzero(mask)
-    if len(xs) == 0:
+    from pipeline.data.masks import mask_bbox as tight_box  # lazy: pulls in pandas
+
+    box = tight_box(np.asarray(mask, dtype=bool))
+    if box is None:
         raise ReconstructError(f"{name}: mask is empty")
-    return float(xs.min()), float(ys.min()), float(xs.max() + 1), float(ys.max() + 1)
+    return box
 
 
 def crop_image(

@@ -70,6 +70,7 @@ from tqdm import tqdm
 
 from pipeline.config import SynthParams
 from pipeline.data import schema
+from pipeline.data.masks import mask_bbox
 from pipeline.data.synth_birds import bird_colours, build_bird
 from pipeline.data.synth_parts import Shape, assemble, occupancy
 from pipeline.data.synth_shapes import P3D_SUBTYPE_NAMES, build_p3d
@@ -350,11 +351,8 @@ def render_scenes(
 # ---------------------------------------------------------------------------- masks
 def tight_bbox(mask: np.ndarray) -> tuple[float, float, float, float]:
     """(x0, y0, x1, y1) = (min col, min row, max col + 1, max row + 1) of a mask."""
-    rows = np.flatnonzero(mask.any(1))
-    cols = np.flatnonzero(mask.any(0))
-    if len(rows) == 0:
-        return 0.0, 0.0, 0.0, 0.0
-    return float(cols[0]), float(rows[0]), float(cols[-1] + 1), float(rows[-1] + 1)
+    box = mask_bbox(mask)
+    return (0.0, 0.0, 0.0, 0.0) if box is None else box
 
 
 def coarse_mask(
