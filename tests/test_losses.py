@@ -5,7 +5,6 @@ import math
 import pytest
 import torch
 
-from pipeline.config import LossWeights
 from pipeline.geometry.camera import flip_camera
 from pipeline.geometry.icosphere import icosphere
 from pipeline.geometry.quaternion import quaternion_from_euler
@@ -28,17 +27,9 @@ from pipeline.losses import (
 )
 from pipeline.model.pose import CameraPrediction
 
-W = LossWeights(
-    mask=100.0,
-    smooth_shape=6.0,
-    smooth_deform=1.8,
-    deform=0.05,
-    pose=20.0,
-    pose_reg=2.0,
-    color=0.03,
-    style=0.05,
-    percept=0.8,
-)
+from tests._train_worker import WEIGHTS
+
+W = WEIGHTS  # the paper's Pascal3D+ weights
 
 
 def test_mask_loss_known():
