@@ -121,6 +121,7 @@ class TrainParams:
     batch_size: int = 16
     lr: float = 1.0e-4
     lr_after_subdivision: float = 1.0e-5
+    meanshape_lr_scale: float = 1.0  # LR factor for the meanshapes alone (official: 1)
     subdivide_at: float = 0.7  # fraction of epochs (paper: 350 / 500)
     seed: int = 1234
     deterministic: bool = True

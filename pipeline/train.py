@@ -55,6 +55,7 @@ from pipeline.checkpoint import (
 from pipeline.config import LossParams, LossWeights, ModelParams, Setting, TrainParams
 from pipeline.geometry.camera import project
 from pipeline.losses import MCMRCriterion, NonFiniteLossError, check_finite
+from pipeline.metrics.classification import classification_accuracy
 from pipeline.metrics.image import mask_iou
 from pipeline.model.mcmr import MCMR, MCMRConfig
 
@@ -175,19 +176,27 @@ class _Run:
         self.__dict__.update(kw)
 
 
-def build_optimizer(model: MCMR, lr: float) -> torch.optim.Adam:
+def build_optimizer(model: MCMR, lr: float, meanshape_lr_scale: float = 1.0) -> torch.optim.Adam:
     """Adam (0.9, 0.999), no weight decay, over the trainable parameters (official).
+
+    Adam moves every parameter by about its LR per step, whatever the gradient's size, so
+    a meanshape vertex can travel at most ``lr * steps`` in object units (radius 0.25
+    sphere). ``meanshape_lr_scale`` multiplies the LR of the meanshapes alone, for
+    schedules too short for the paper's rate (1.0 = official: one LR for all).
 
     Args:
         model: the MCMR.
         lr: learning rate.
+        meanshape_lr_scale: factor on ``lr`` for ``model.meanshapes``.
 
     Returns:
-        The optimizer.
+        The optimizer (group 0: the network, group 1: the meanshapes).
     """
-    params = [p for p in model.parameters() if p.requires_grad]
+    shapes = model.meanshapes
+    others = [p for p in model.parameters() if p.requires_grad and p is not shapes]
+    groups = [{"params": others, "lr": lr}, {"params": [shapes], "lr": lr * meanshape_lr_scale}]
     # fused: one kernel for all parameters (CPU and CUDA), ~4x faster than the loop
-    return torch.optim.Adam(params, lr=lr, betas=(0.9, 0.999), fused=True)
+    return torch.optim.Adam(groups, lr=lr, betas=(0.9, 0.999), fused=True)
 
 
 def _wrap(model: MCMR, run: _Run) -> torch.nn.Module:
@@ -355,7 +364,7 @@ def _fit(run: _Run) -> TrainResult:
         model.load_state_dict(blob["model"], strict=True)
         model.to(run.device)
         lr = tp.lr if model.level == start_level else tp.lr_after_subdivision
-        optimizer = build_optimizer(model, lr)
+        optimizer = build_optimizer(model, lr, tp.meanshape_lr_scale)
         optimizer.load_state_dict(blob["optimizer"])
         set_rng_state(blob["rng"], generator)
         start_epoch, step, history = (
@@ -365,7 +374,7 @@ def _fit(run: _Run) -> TrainResult:
         )
     resumed_from = start_epoch
     if optimizer is None:
-        optimizer = build_optimizer(model, tp.lr)
+        optimizer = build_optimizer(model, tp.lr, tp.meanshape_lr_scale)
     net = _wrap(model, run)
 
     sampler = None
@@ -390,7 +399,7 @@ def _fit(run: _Run) -> TrainResult:
             while model.level < end_level:
                 model.subdivide_()
             # official: Adam is rebuilt from scratch (moments reset), LR stepped down
-            optimizer = build_optimizer(model, tp.lr_after_subdivision)
+            optimizer = build_optimizer(model, tp.lr_after_subdivision, tp.meanshape_lr_scale)
             net = _wrap(model, run)
         es = _epoch_seed(tp.seed, epoch)
         _seed_all(es + 7_777 * run.rank)
@@ -475,7 +484,7 @@ def _fit(run: _Run) -> TrainResult:
             for buf in model.buffers():  # identical replicas at every epoch end
                 dist.broadcast(buf, 0)
         if is_main and run.val_ds is not None:
-            metrics["val/mask_iou"] = _validate(model, criterion, run)
+            metrics.update(_validate(model, criterion, run))
         row = {
             "epoch": epoch + 1,
             "step": step,
@@ -567,11 +576,17 @@ def _val_loader(run: _Run) -> DataLoader:
 
 
 @torch.no_grad()
-def _validate(model: MCMR, criterion: MCMRCriterion, run: _Run) -> float:
-    """Mean val mask IoU of V_hat rendered with the GT camera (eval mode)."""
+def _validate(model: MCMR, criterion: MCMRCriterion, run: _Run) -> dict[str, float]:
+    """Val metrics in eval mode: mask IoU of V_hat under the GT camera, and shape selection.
+
+    ``val/selection_acc`` is the majority-mapping accuracy of the argmax meanshape as a
+    category classifier (the paper's unsupervised classification); ``val/usage_<i>`` is
+    the fraction of val images whose argmax is meanshape i (N > 1 only).
+    """
     was_training = model.training
     model.eval()
     total, count = 0.0, 0
+    picks, cats = [], []
     cap = run.tp.max_steps_per_epoch
     for i, batch in enumerate(_val_loader(run)):
         if cap > 0 and i >= cap:
@@ -583,8 +598,17 @@ def _validate(model: MCMR, criterion: MCMRCriterion, run: _Run) -> float:
         alpha = criterion.rasterizer(proj, model.faces).alpha
         total += float(mask_iou(alpha, b["mask"].float()).sum())
         count += b["image"].shape[0]
+        picks.append(pred.weights.argmax(1).cpu())
+        cats.append(batch["category"].cpu())
     model.train(was_training)
-    return total / max(count, 1)
+    out = {"val/mask_iou": total / max(count, 1)}
+    n = model.num_meanshapes
+    if count and n > 1:
+        pick, cat = torch.cat(picks), torch.cat(cats)
+        out["val/selection_acc"] = classification_accuracy(pick, cat, n).majority_accuracy
+        usage = torch.bincount(pick, minlength=n).float() / pick.numel()
+        out.update({f"val/usage_{i}": float(u) for i, u in enumerate(usage)})
+    return out
 
 
 @torch.no_grad()

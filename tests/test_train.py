@@ -85,6 +85,9 @@ def test_two_iteration_smoke(tmp_path):
         "val/mask_iou",
     ):
         assert key in hist[1] and hist[1][key] == hist[1][key]  # present, not NaN
+    # shape selection tracked on val every epoch (2 meanshapes)
+    assert 0.0 <= hist[1]["val/selection_acc"] <= 1.0
+    assert hist[1]["val/usage_0"] + hist[1]["val/usage_1"] == pytest.approx(1.0)
     assert hist[1]["percept_enabled"] is False
     assert (tmp_path / "history.csv").read_text().startswith("epoch,")
     assert [e for e, _ in logged] == [1, 2] and "train/total" in logged[0][1]
@@ -177,3 +180,20 @@ def test_ddp_two_gloo_ranks_stay_in_sync(tmp_path):
     assert blob["epoch"] == 2 and blob["step"] == 4
     assert _same_state(blob["model"], a)
     assert len(json.loads((out / "history.json").read_text())) == 2
+
+
+def test_meanshape_lr_scale_moves_meanshapes_faster():
+    from pipeline.model.mcmr import MCMR, MCMRConfig
+    from pipeline.train import build_optimizer
+
+    model = MCMR(MCMRConfig(num_meanshapes=2, image_size=64))
+    opt = build_optimizer(model, 1e-3, meanshape_lr_scale=10.0)
+    assert [g["lr"] for g in opt.param_groups] == [1e-3, pytest.approx(1e-2)]
+    assert opt.param_groups[1]["params"] == [model.meanshapes]
+    n_all = sum(1 for p in model.parameters() if p.requires_grad)
+    assert sum(len(g["params"]) for g in opt.param_groups) == n_all  # each parameter once
+    before = model.meanshapes.detach().clone()
+    model.meanshapes.grad = torch.ones_like(model.meanshapes)
+    opt.step()
+    # Adam's first step moves each coordinate by its group's LR
+    assert torch.allclose(before - model.meanshapes.detach(), torch.full_like(before, 1e-2), atol=1e-6)
