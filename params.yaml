@@ -24,6 +24,7 @@ profiles:
     train.max_steps_per_epoch: 0
     train.lr: 1.0e-4
     train.lr_after_subdivision: 1.0e-5
+    train.meanshape_lr_scale: 1.0
     train.num_workers: 4
     train.artifacts_every_epochs: 20
     eval.latency_repeats: 100
@@ -81,6 +82,10 @@ train:
   # by about lr per step, so the cpu profile's few hundred steps need 10x the rate.
   lr: 1.0e-3
   lr_after_subdivision: 1.0e-4
+  # Adam moves a vertex by about its LR per step, so a meanshape can travel at most
+  # lr * scale * steps: 1e-4 x 150k = 15 in the paper, 1e-3 x 120 = 0.12 here (the sphere's
+  # radius is 0.25). The cpu profile gives the meanshapes 10x the network's LR; paper: 1.
+  meanshape_lr_scale: 10.0
   subdivide_at: 0.7          # paper: epoch 350 of 500
   seed: 1234
   deterministic: true
