@@ -307,8 +307,11 @@ class _SoftAggregate(torch.autograd.Function):
     @torch.autograd.function.once_differentiable
     def backward(ctx, g_alpha, g_rgb):
         st = ctx.st
-        if st.has_color:
-            st.rgb = ctx.saved_tensors[0].reshape(-1)
+        # Free the per-pair state with this node: st must never hold an output
+        # (output -> grad_fn -> ctx -> st -> output is a cycle only the slow cyclic
+        # GC would break, keeping hundreds of MB alive per step).
+        ctx.st = None
+        rgb_flat = ctx.saved_tensors[0].reshape(-1) if st.has_color else None
         M = st.num_faces
         dev, dtype = st.sD.device, st.sD.dtype
         g_face = torch.zeros(9, M, dtype=dtype, device=dev)  # [3 i + c, m]
@@ -318,7 +321,7 @@ class _SoftAggregate(torch.autograd.Function):
             g_color = torch.empty_like(st.colors)
             g_d2_color = torch.zeros(st.pix.shape[0], dtype=dtype, device=dev)
             for a, b in _chunks(st.q.shape[0], dev):
-                _color_backward(st, g_flat, a, b, g_face, g_color, g_d2_color)
+                _color_backward(st, rgb_flat, g_flat, a, b, g_face, g_color, g_d2_color)
         # Accumulators per edge slot (face, k) of the distance gradient, as
         # sum g (1 - t) r (x, y) and sum g t r (x, y); see _edge_grad.
         acc = torch.zeros(4, 3 * M, dtype=dtype, device=dev)
@@ -357,7 +360,7 @@ def _edge_grad(acc, g_d2, rx, ry, t, kedge):
     acc[3].scatter_add_(0, kedge, gyt)
 
 
-def _color_backward(st, g_flat, a, b, g_face, g_color, g_d2_color):
+def _color_backward(st, rgb_flat, g_flat, a, b, g_face, g_color, g_d2_color):
     """Gradient of the colour softmax for colour pairs a:b (in place)."""
     hw = st.height * st.width
     pixn, face = st.pixn_q[a:b], st.face_q[a:b]
@@ -367,7 +370,7 @@ def _color_backward(st, g_flat, a, b, g_face, g_color, g_d2_color):
     gI = []
     for c in range(3):
         g_c = g_flat[c * hw :].index_select(0, pixn)
-        diff = st.colors[c, a:b] - st.rgb[c * hw :].index_select(0, pixn)
+        diff = st.colors[c, a:b] - rgb_flat[c * hw :].index_select(0, pixn)
         h.addcmul_(g_c, diff)
         gI.append(g_c)
     h.mul_(invZ)

@@ -400,3 +400,24 @@ def test_inplace_change_of_rgb_is_caught():
     with pytest.raises(RuntimeError, match="inplace"):
         out.rgb.mul_(2.0)
         out.rgb.sum().backward()
+
+
+def test_backward_frees_its_state_without_the_cyclic_gc():
+    # The per-pair state (hundreds of MB at batch 16) must go with the graph by
+    # reference counting; a cycle through it grew training RSS by ~20 MB per step.
+    import gc
+
+    verts, faces = icosphere(1)
+    gc.collect()
+    gc.disable()
+    try:
+        for _ in range(3):
+            v = (verts * 0.5)[None].clone().requires_grad_(True)
+            colors = torch.rand(1, faces.shape[0], 3, requires_grad=True)
+            out = soft_rasterize(v, faces, face_colors=colors, image_size=16, sigma=1e-3)
+            (out.alpha.sum() + out.rgb.sum()).backward()
+            del out, v, colors
+        alive = sum(type(o) is rasterize_mod._State for o in gc.get_objects())
+    finally:
+        gc.enable()
+    assert alive == 0
