@@ -48,6 +48,7 @@ class DataError(ValueError):
         file: the offending file (or folder).
         record: the record inside it (index, id), or None.
         field: the field inside the record, or None.
+        message: what is wrong (without the file / record / field prefix).
         reason: short machine key (``missing_image``, ``empty_mask``, ...) used to
             count skipped records in ``meta.json``.
     """
@@ -64,6 +65,7 @@ class DataError(ValueError):
         self.record = None if record is None else str(record)
         self.field = field
         self.reason = reason
+        self.message = message
         where = [self.file]
         if self.record is not None:
             where.append(f"record {self.record}")
