@@ -49,6 +49,11 @@ data:
     pascal_root: null        # .../PASCAL3D+_release1.1
     pascal_masks: null       # segmenter outputs: <dir>/<source>/...
     maskrcnn_weights: null   # optional torchvision Mask R-CNN weights to generate masks
+    # Pascal3D+ ground-truth masks, per object before the segmenter's (official order
+    # VOC > SBD > CMR; the test split takes only these). null = source not used.
+    voc_root: null           # .../VOC2012 (SegmentationObject/, SegmentationClass/)
+    sbd_root: null           # SBD benchmark_RELEASE/dataset (inst/*.mat) or masks_hariharan
+    cmr_masks: null          # CMR masks_cmr: <class>.mat with `segmentations` polygons
 
 preprocess:
   image_size: 64

@@ -3,7 +3,9 @@
 Usage: python -m stages.import_masks p3d-pointrend|p3d-maskrcnn|cub-gt
 The synthetic benchmark ships its masks in the external segmenters' formats
 (PointRend: PNG per object; Mask R-CNN: COCO RLE JSON; CUB: PNG), so the default
-graph runs the same import code as real data.
+graph runs the same import code as real data. Real Pascal3D+ with any of
+``data.real.voc_root / sbd_root / cmr_masks`` set: per object the first ground-truth
+mask (VOC > SBD > CMR), else the segmenter's; test objects take ground truth only.
 """
 
 from __future__ import annotations
@@ -12,7 +14,7 @@ import sys
 from pathlib import Path
 
 from pipeline.data.io import DataError
-from pipeline.data.masks import import_masks
+from pipeline.data.masks import gt_mask_chain, import_masks, import_masks_with_fallback
 from stages.common import DATA, params_or_exit
 
 
@@ -25,13 +27,22 @@ def main(key: str) -> None:
     params = params_or_exit()
     dataset, source = key.split("-", 1)
     collection = DATA / "source" / dataset
-    if params.data.source == "real" and dataset == "p3d":
-        if not params.data.real.pascal_masks:
-            raise SystemExit("error: data.real.pascal_masks is not set")
-        masks = Path(params.data.real.pascal_masks) / source
-    else:
-        masks = collection / "masks" / source
+    chain = []
     try:
+        if params.data.source == "real" and dataset == "p3d":
+            if not params.data.real.pascal_masks:
+                raise SystemExit("error: data.real.pascal_masks is not set")
+            masks = Path(params.data.real.pascal_masks) / source
+            chain = gt_mask_chain(params.data.real)
+        else:
+            masks = collection / "masks" / source
+        if chain:
+            meta = import_masks_with_fallback(
+                collection, source, chain, DATA / "masks" / key,
+                segmenter=(detect_format(masks), masks),
+                on_bad_record=params.data.on_bad_record, progress=True)  # fmt: skip
+            print(f"import_masks@{key}: won {meta['won']}, dropped {meta['dropped']}")
+            return
         meta = import_masks(collection, source, detect_format(masks), masks, DATA / "masks" / key,
                             on_bad_record=params.data.on_bad_record, progress=True)
     except DataError as e:
