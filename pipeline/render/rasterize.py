@@ -307,10 +307,8 @@ class _SoftAggregate(torch.autograd.Function):
     @torch.autograd.function.once_differentiable
     def backward(ctx, g_alpha, g_rgb):
         st = ctx.st
-        # Free the per-pair state with this node: st must never hold an output
-        # (output -> grad_fn -> ctx -> st -> output is a cycle only the slow cyclic
-        # GC would break, keeping hundreds of MB alive per step).
-        ctx.st = None
+        # st must never hold an output: output -> grad_fn -> ctx -> st -> output is a
+        # cycle only the slow cyclic GC breaks, keeping hundreds of MB alive per step.
         rgb_flat = ctx.saved_tensors[0].reshape(-1) if st.has_color else None
         M = st.num_faces
         dev, dtype = st.sD.device, st.sD.dtype
