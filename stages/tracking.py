@@ -119,6 +119,24 @@ def find_setting_run(
     return found[0].info.run_id if found else None
 
 
+def close_stale_runs(mlflow, exp_id: str, stage: str) -> list[str]:
+    """Mark runs that ``stage`` opened and never closed (its process was SIGKILLed or
+    the machine went down) as KILLED, so the UI does not show them running forever.
+
+    Only called when the stage opens a new run: DVC's repo lock lets one ``dvc repro``
+    run a stage at a time. Returns the ids of the runs it closed.
+    """
+    found = mlflow.search_runs(
+        experiment_ids=[exp_id],
+        filter_string=f"tags.`mcmr.dvc_stage` = {_quote(stage)} and attributes.status = 'RUNNING'",
+        output_format="list",
+    )
+    client = mlflow.MlflowClient()
+    for run in found:
+        client.set_terminated(run.info.run_id, status="KILLED")
+    return [run.info.run_id for run in found]
+
+
 def run_tags(
     stage: str,
     params_digest: str,
@@ -188,6 +206,8 @@ def stage_run(
                 file=sys.stderr,
             )
     reopened = run_id is not None
+    if not reopened:
+        close_stale_runs(mlflow, exp_id, stage)
     all_tags = run_tags(stage, params_digest, setting or reuse_setting, reopened, tags)
     with mlflow.start_run(run_id=run_id, experiment_id=exp_id, run_name=run_name):
         mlflow.set_tags(all_tags)
