@@ -1012,24 +1012,14 @@ def _unique_rows(df, man_path: Path, bad: BadRecords) -> list:
     return rows
 
 
-def _check_source(source: str, where: Path) -> None:
-    if source not in SOURCES:
+def _check_choice(value: str, known: Sequence[str], field: str, what: str, where: Path) -> None:
+    """``value`` must be one of ``known`` (``field`` = ``source`` or ``fmt``)."""
+    if value not in known:
         raise DataError(
             where,
             None,
-            "source",
-            f"unknown mask source {source!r} (known: {list(SOURCES)})",
-            reason="bad_argument",
-        )
-
-
-def _check_fmt(fmt: str, where: Path) -> None:
-    if fmt not in MASK_FORMATS:
-        raise DataError(
-            where,
-            None,
-            "fmt",
-            f"unknown mask format {fmt!r} (known: {list(MASK_FORMATS)})",
+            field,
+            f"unknown mask {what} {value!r} (known: {list(known)})",
             reason="bad_argument",
         )
 
@@ -1074,8 +1064,8 @@ def import_masks(
     from tqdm import tqdm
 
     collection_dir, masks_dir = Path(collection_dir), Path(masks_dir)
-    _check_source(source, masks_dir)
-    _check_fmt(fmt, masks_dir)
+    _check_choice(source, SOURCES, "source", "source", masks_dir)
+    _check_choice(fmt, MASK_FORMATS, "fmt", "format", masks_dir)
     if not masks_dir.is_dir():
         raise DataError(
             masks_dir, None, None, "mask folder does not exist", reason="missing_file"
@@ -1208,10 +1198,10 @@ def import_masks_with_fallback(
     from tqdm import tqdm
 
     collection_dir = Path(collection_dir)
-    _check_source(source, collection_dir)
+    _check_choice(source, SOURCES, "source", "source", collection_dir)
     names = [str(fmt) for fmt, _ in chain]
     for i, (fmt, folder) in enumerate(chain):
-        _check_fmt(fmt, Path(folder))
+        _check_choice(fmt, MASK_FORMATS, "fmt", "format", Path(folder))
         if fmt in names[:i]:
             raise DataError(
                 folder,
@@ -1223,7 +1213,7 @@ def import_masks_with_fallback(
         check_mask_folder(fmt, folder, f"chain[{i}]")
     if segmenter is not None:
         seg_fmt, seg_dir = segmenter[0], Path(segmenter[1])
-        _check_fmt(seg_fmt, seg_dir)
+        _check_choice(seg_fmt, MASK_FORMATS, "fmt", "format", seg_dir)
         if not seg_dir.is_dir():
             raise DataError(
                 seg_dir,
