@@ -3,15 +3,17 @@ selection accuracy, the forced-meanshape ceiling and peak memory.
 
 Usage (after `make repro` has written data/preprocessed/):
     OMP_NUM_THREADS=1 python benchmarks/selection.py OUT [--setting aerocar_n2]
-        [--set epochs=20 --set meanshape_lr_scale=10 ...]
+        [--set epochs=20 --set meanshape_lr_scale=10 ...] [--image-size 128]
 
 Trains ``--setting`` with ``pipeline.train.fit`` on the ``cpu`` profile's params
 (``train.*`` fields replaced by ``--set``) into OUT, with the val split, then prints
-the per-epoch ``val/selection_acc``, the test split's majority selection accuracy and
-mean weights per class, and the "oracle" accuracy: each image rendered with each
+the per-epoch ``val/selection_acc``, the test split's majority selection accuracy, the
+top softmax weight of wrong and right picks, mean weights per class, and the "oracle"
+accuracy: each image rendered with each
 meanshape forced (one-hot weights, deformation and GT camera kept), the best-fitting
 meanshape (mask IoU) taken as its choice. Also prints the peak RSS and thread count.
-The session-2 numbers on issue 4 come from this script.
+``--image-size`` re-crops the setting's data at another size into OUT first (the
+other params keep the profile's values). The numbers on issue 4 come from this script.
 """
 
 from __future__ import annotations
@@ -26,6 +28,7 @@ import torch
 from pipeline.checkpoint import load_model
 from pipeline.config import load_params
 from pipeline.data.loader import CropDataset
+from pipeline.data.preprocess import preprocess
 from pipeline.geometry.camera import project
 from pipeline.losses import render_sigma
 from pipeline.metrics.classification import classification_accuracy
@@ -57,6 +60,11 @@ def _test_report(model, ds, image_size: int) -> None:
     acc = classification_accuracy(weights.argmax(1), cat, s, k)
     print(f"test selection accuracy (majority): {acc.majority_accuracy:.4f} on {len(img)} images")
     print(f"confusion (meanshape x class): {acc.confusion.tolist()}")
+    top = weights.max(1).values
+    wrong = acc.majority_mapping[weights.argmax(1)] != cat
+    q = torch.tensor([0.1, 0.5, 0.9])
+    print(f"top weight of the {int(wrong.sum())} wrong picks: {[round(x, 2) for x in top[wrong].tolist()]}")
+    print(f"top weight of the right picks, 10/50/90 %: {[round(x, 2) for x in top[~wrong].quantile(q).tolist()]}")
     for c, name in enumerate(ds.classes):
         print(f"  mean weights of {name}: {[round(x, 3) for x in weights[cat == c].mean(0).tolist()]}")
     # Forced meanshapes: which one explains each mask best?
@@ -83,12 +91,21 @@ def main() -> None:
     ap.add_argument("--setting", default="aerocar_n2")
     ap.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
                     help="a train.* field, e.g. epochs=20 (repeatable)")
+    ap.add_argument("--image-size", type=int, default=None,
+                    help="crop size in px; other than the profile's, the crops are re-made in OUT")
     args = ap.parse_args()
     params = load_params("params.yaml", "cpu")
     over = dict(kv.split("=", 1) for kv in args.set)
     tp = dataclasses.replace(params.train, **{k: _value(v) for k, v in over.items()})
     setting, pp = params.setting(args.setting), params.preprocess
-    folder = Path("data/preprocessed") / f"{setting.dataset}-{setting.masks}"
+    key = f"{setting.dataset}-{setting.masks}"
+    folder = Path("data/preprocessed") / key
+    if args.image_size and args.image_size != pp.image_size:
+        pp = dataclasses.replace(pp, image_size=args.image_size)
+        folder = args.out / "preprocessed" / key
+        if not (folder / "meta.json").exists():
+            preprocess(Path("data/source") / setting.dataset, Path("data/masks") / key, folder,
+                       pp.image_size, pp.pad_factor, mask_source=setting.masks)
     train_ds = CropDataset(folder, "train", setting.classes, augment=True, jitter_factor=pp.jitter_factor,
                            flip_probability=pp.flip_probability, seed=tp.seed)
     val_ds = CropDataset(folder, "val", setting.classes)
