@@ -29,11 +29,11 @@ from pipeline.checkpoint import load_model
 from pipeline.config import load_params
 from pipeline.data.loader import CropDataset
 from pipeline.data.preprocess import preprocess
+from pipeline.evaluate import forced_meanshape_shapes
 from pipeline.geometry.camera import project
 from pipeline.losses import render_sigma
 from pipeline.metrics.classification import classification_accuracy
 from pipeline.metrics.image import mask_iou
-from pipeline.model.shape_select import weighted_meanshape
 from pipeline.render import SoftRasterizer
 from pipeline.train import fit
 
@@ -69,16 +69,11 @@ def _test_report(model, ds, image_size: int) -> None:
         print(f"  mean weights of {name}: {[round(x, 3) for x in weights[cat == c].mean(0).tolist()]}")
     # Forced meanshapes: which one explains each mask best?
     raster = SoftRasterizer(image_size, sigma=render_sigma(image_size))
-    f_shape = model.encoder((img - model.pixel_mean) / model.pixel_std)[1]
-    ious = []
-    for i in range(s):
-        w = torch.zeros(len(img), s)
-        w[:, i] = 1.0
-        mean = weighted_meanshape(w, model.meanshapes)
-        verts = mean + model.deform(torch.cat([f_shape, w], -1), mean)
-        alpha = raster(project(verts, cam[:, :1], cam[:, 1:3], cam[:, 3:]), model.faces).alpha
-        ious.append(mask_iou(alpha, mask))
-    ious = torch.stack(ious, 1)  # (M, S)
+    forced = forced_meanshape_shapes(model, img)  # (M, S, V, 3)
+    ious = torch.stack([
+        mask_iou(raster(project(forced[:, i], cam[:, :1], cam[:, 1:3], cam[:, 3:]), model.faces).alpha, mask)
+        for i in range(s)
+    ], 1)  # (M, S)
     oracle = classification_accuracy(ious.argmax(1), cat, s, k)
     print(f"forced-meanshape (oracle) accuracy: {oracle.majority_accuracy:.4f}")
     for c, name in enumerate(ds.classes):

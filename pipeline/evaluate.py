@@ -36,7 +36,7 @@ from pipeline.metrics import (
     ssim,
 )
 from pipeline.metrics.fid import FIDUnavailableError, InceptionFeatures, fid
-from pipeline.model import MCMR
+from pipeline.model import MCMR, weighted_meanshape
 from pipeline.render import SoftRasterizer, rasterize_exact
 
 ROTATIONS = 5  # turntable views in the figures
@@ -128,6 +128,33 @@ def render_turntable(verts: torch.Tensor, faces: torch.Tensor, size: int, textur
     return out.rgb.clamp(0, 1).reshape(n, views, 3, size, size)
 
 
+def forced_meanshape_shapes(model: MCMR, image: torch.Tensor) -> torch.Tensor:
+    """The predicted shape with each meanshape forced in turn.
+
+    For meanshape i the selection weights are replaced by the one-hot e_i, in the
+    weighted meanshape and in the deformation network's input alike:
+    ``V_i + dV(f_shape, e_i, V_i)``. Rendering these shows which meanshape explains
+    an image's mask best, the choice the mask loss alone would make.
+
+    Args:
+        model: the network (its train/eval mode is used as it is).
+        image: (N, 3, H, W) float in [0, 1].
+
+    Returns:
+        (N, S, V, 3) float, S = the number of meanshapes.
+    """
+    x = (image - model.pixel_mean) / model.pixel_std
+    f_shape = model.encoder(x).f_shape
+    n, s = f_shape.shape[0], model.num_meanshapes
+    eye = torch.eye(s, dtype=f_shape.dtype, device=f_shape.device)
+    out = []
+    for i in range(s):
+        w = eye[i].expand(n, s)
+        mean = weighted_meanshape(w, model.meanshapes)
+        out.append(mean + model.deform(torch.cat([f_shape, w], dim=-1), mean))
+    return torch.stack(out, dim=1)
+
+
 def _peak_rss_gb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024**2
 
@@ -212,7 +239,7 @@ def evaluate(
     manifest = test_ds.manifest
     shapes = load_shapes(collection_dir, manifest["shape_id"].iloc[test_ds.rows].tolist())
     loader = DataLoader(test_ds, batch_size=batch_size, shuffle=False)
-    keep = {k: [] for k in ("iou_pred", "iou_gt", "ssim", "l1", "cat", "weights", "verts", "rows",
+    keep = {k: [] for k in ("iou_pred", "iou_gt", "fit", "ssim", "l1", "cat", "weights", "verts", "rows",
                             "s", "t", "q", "s_gt", "t_gt", "q_gt")}
     real, fake = [], []
     qual = []
@@ -228,6 +255,12 @@ def evaluate(
             gtc = raster(project(out.verts, cam[:, :1], cam[:, 1:3], cam[:, 3:]), faces, None, out.texture, sphere)
             keep["iou_pred"].append(mask_iou(pred.alpha, mask, params.mask_threshold))
             keep["iou_gt"].append(mask_iou(gtc.alpha, mask, params.mask_threshold))
+            forced = forced_meanshape_shapes(model, image)  # (B, S, V, 3)
+            keep["fit"].append(torch.stack([
+                mask_iou(raster(project(forced[:, i], cam[:, :1], cam[:, 1:3], cam[:, 3:]), faces).alpha,
+                         mask, params.mask_threshold)
+                for i in range(forced.shape[1])
+            ], dim=1).cpu())
             target = image * mask
             keep["ssim"].append(ssim(pred.rgb.clamp(0, 1), target))
             keep["l1"].append(l1(pred.rgb.clamp(0, 1), target))
@@ -310,6 +343,12 @@ def evaluate(
     m["cls_acc_majority"] = cls.majority_accuracy
     m["cls_acc_hungarian"] = cls.hungarian_accuracy
     m["cls_confusion"] = cls.confusion.tolist()
+    # The same with each image's best-fitting meanshape (mask IoU under the GT camera,
+    # every meanshape forced in turn) instead of the head's argmax: what the mask
+    # objective alone can tell apart, and how often the head picks that meanshape.
+    best_fit = torch.cat(keep["fit"]).argmax(1)
+    m["cls_acc_mask_fit"] = classification_accuracy(best_fit, cat, S, len(classes)).majority_accuracy
+    m["selection_is_best_fit"] = float((best_fit == argmax).float().mean())
     if "bicycle" in classes and "motorbike" in classes:
         merged = cat.clone()
         merged[cat == classes.index("motorbike")] = classes.index("bicycle")

@@ -32,6 +32,8 @@ METRIC_LABELS = {
     SSIM: "SSIM",
     L1: "L1",
     FID: "FID",
+    "cls_acc_mask_fit": "Best mask fit as classifier",
+    "selection_is_best_fit": "Selection = best mask fit",
 }
 
 
@@ -188,7 +190,8 @@ TABLES: tuple[TableSpec, ...] = (
     TableSpec(
         "supp_classification",
         "Unsupervised shape selection as a category classifier (argmax meanshape).",
-        ("cls_acc_majority", "cls_acc_hungarian", "cls_acc_merged"),
+        ("cls_acc_majority", "cls_acc_hungarian", "cls_acc_merged", "cls_acc_mask_fit",
+         "selection_is_best_fit"),
         (
             Row("aeroplane, car / 2", "aerocar_n2", {"cls_acc_majority": 0.9882}),
             Row("4 automotive / 4 (bicycle+motorbike merged in paper)", "auto4_n4",
@@ -490,6 +493,7 @@ def summarize_claims(metrics: dict[str, dict]) -> list[dict[str, Any]]:
             })
     acc = get("aerocar_n2", "cls_acc_majority")
     claims.append({"claim": "2-class shape selection accuracy >= 95%", "value": acc,
+                   "best_mask_fit": get("aerocar_n2", "cls_acc_mask_fit"),
                    "holds": None if acc is None else bool(acc >= 0.95)})
     for key in (MASK_PRED, IOU3D):
         l3, l4, l34 = (get(s, key) for s in ("auto4_n4_l3", "auto4_n4_l4", "auto4_n4"))
