@@ -29,11 +29,9 @@ from pipeline.checkpoint import load_model
 from pipeline.config import load_params
 from pipeline.data.loader import CropDataset
 from pipeline.data.preprocess import preprocess
-from pipeline.evaluate import forced_meanshape_shapes
-from pipeline.geometry.camera import project
+from pipeline.evaluate import forced_meanshape_ious
 from pipeline.losses import render_sigma
 from pipeline.metrics.classification import classification_accuracy
-from pipeline.metrics.image import mask_iou
 from pipeline.render import SoftRasterizer
 from pipeline.train import fit
 
@@ -60,6 +58,10 @@ def _test_report(model, ds, image_size: int) -> None:
     acc = classification_accuracy(weights.argmax(1), cat, s, k)
     print(f"test selection accuracy (majority): {acc.majority_accuracy:.4f} on {len(img)} images")
     print(f"confusion (meanshape x class): {acc.confusion.tolist()}")
+    if "bicycle" in ds.classes and "motorbike" in ds.classes:  # the paper's 4-class merge
+        merged = torch.where(cat == ds.classes.index("motorbike"), ds.classes.index("bicycle"), cat)
+        merged_acc = classification_accuracy(weights.argmax(1), merged, s, k).majority_accuracy
+        print(f"selection accuracy, bicycle + motorbike merged: {merged_acc:.4f}")
     top = weights.max(1).values
     wrong = acc.majority_mapping[weights.argmax(1)] != cat
     q = torch.tensor([0.1, 0.5, 0.9])
@@ -69,13 +71,10 @@ def _test_report(model, ds, image_size: int) -> None:
         print(f"  mean weights of {name}: {[round(x, 3) for x in weights[cat == c].mean(0).tolist()]}")
     # Forced meanshapes: which one explains each mask best?
     raster = SoftRasterizer(image_size, sigma=render_sigma(image_size))
-    forced = forced_meanshape_shapes(model, img)  # (M, S, V, 3)
-    ious = torch.stack([
-        mask_iou(raster(project(forced[:, i], cam[:, :1], cam[:, 1:3], cam[:, 3:]), model.faces).alpha, mask)
-        for i in range(s)
-    ], 1)  # (M, S)
+    ious = forced_meanshape_ious(model, img, cam, mask, raster)  # (M, S)
     oracle = classification_accuracy(ious.argmax(1), cat, s, k)
     print(f"forced-meanshape (oracle) accuracy: {oracle.majority_accuracy:.4f}")
+    print(f"head picks the best-fitting meanshape: {(ious.argmax(1) == weights.argmax(1)).float().mean():.4f}")
     for c, name in enumerate(ds.classes):
         print(f"  {name}: mask IoU per forced meanshape {[round(x, 3) for x in ious[cat == c].mean(0).tolist()]}")
 

@@ -155,6 +155,32 @@ def forced_meanshape_shapes(model: MCMR, image: torch.Tensor) -> torch.Tensor:
     return torch.stack(out, dim=1)
 
 
+def forced_meanshape_ious(
+    model: MCMR, image: torch.Tensor, cam: torch.Tensor, mask: torch.Tensor,
+    raster: SoftRasterizer, threshold: float = 0.5,
+) -> torch.Tensor:
+    """Mask IoU of each forced meanshape's shape (:func:`forced_meanshape_shapes`)
+    rendered with the ground-truth camera.
+
+    Args:
+        model: the network.
+        image: (N, 3, H, W) float in [0, 1].
+        cam: (N, 7) float ground-truth camera (s, tx, ty, qw, qx, qy, qz).
+        mask: (N, 1, H, W) float ground-truth mask.
+        raster: the silhouette renderer at H x W.
+        threshold: binarisation threshold of :func:`mask_iou`.
+
+    Returns:
+        (N, S) float; its argmax over S is each image's best-fitting meanshape.
+    """
+    forced = forced_meanshape_shapes(model, image)  # (N, S, V, 3)
+    return torch.stack([
+        mask_iou(raster(project(forced[:, i], cam[:, :1], cam[:, 1:3], cam[:, 3:]), model.faces).alpha,
+                 mask, threshold)
+        for i in range(forced.shape[1])
+    ], dim=1)
+
+
 def _peak_rss_gb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024**2
 
@@ -255,12 +281,7 @@ def evaluate(
             gtc = raster(project(out.verts, cam[:, :1], cam[:, 1:3], cam[:, 3:]), faces, None, out.texture, sphere)
             keep["iou_pred"].append(mask_iou(pred.alpha, mask, params.mask_threshold))
             keep["iou_gt"].append(mask_iou(gtc.alpha, mask, params.mask_threshold))
-            forced = forced_meanshape_shapes(model, image)  # (B, S, V, 3)
-            keep["fit"].append(torch.stack([
-                mask_iou(raster(project(forced[:, i], cam[:, :1], cam[:, 1:3], cam[:, 3:]), faces).alpha,
-                         mask, params.mask_threshold)
-                for i in range(forced.shape[1])
-            ], dim=1).cpu())
+            keep["fit"].append(forced_meanshape_ious(model, image, cam, mask, raster, params.mask_threshold).cpu())
             target = image * mask
             keep["ssim"].append(ssim(pred.rgb.clamp(0, 1), target))
             keep["l1"].append(l1(pred.rgb.clamp(0, 1), target))

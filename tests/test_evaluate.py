@@ -100,3 +100,17 @@ def test_evaluate_reports_the_best_mask_fit(test_split):
     m = evaluate(model, ds, test_split / "src", classes, params, measure_perf=False).metrics
     assert 0.5 <= m["cls_acc_mask_fit"] <= 1.0  # majority mapping: at least the larger class
     assert 0.0 <= m["selection_is_best_fit"] <= 1.0
+    # The fits force each meanshape, so they do not depend on the head: a head saturated
+    # on meanshape 0, then on 1, agrees with the best fit on complementary images.
+    torch.manual_seed(0)
+    with torch.no_grad():
+        model.meanshapes.add_(0.05 * torch.randn_like(model.meanshapes))
+    picks = []
+    for i in range(2):
+        with torch.no_grad():
+            model.selector.net[-1].weight.zero_()
+            model.selector.net[-1].bias.copy_(torch.tensor([60.0, 0.0] if i == 0 else [0.0, 60.0]))
+        picks.append(evaluate(model, ds, test_split / "src", classes, params, measure_perf=False).metrics)
+    assert picks[0]["cls_acc_mask_fit"] == picks[1]["cls_acc_mask_fit"]
+    assert picks[0]["selection_is_best_fit"] + picks[1]["selection_is_best_fit"] == pytest.approx(1.0)
+    assert 0.0 < picks[0]["selection_is_best_fit"] < 1.0  # the perturbed meanshapes differ in fit
