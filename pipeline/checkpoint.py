@@ -24,6 +24,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from pipeline.atomic import atomic_file
 from pipeline.model.mcmr import MCMR, MCMRConfig
 
 FORMAT_VERSION = 1
@@ -153,16 +154,10 @@ def save_checkpoint(
         "history": list(history or []),
         "extra": dict(extra or {}),
     }
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    try:
-        with open(tmp, "wb") as fh:
-            torch.save(blob, fh)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
+    with atomic_file(path) as tmp, open(tmp, "wb") as fh:
+        torch.save(blob, fh)
+        fh.flush()
+        os.fsync(fh.fileno())
     return path
 
 

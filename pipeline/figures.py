@@ -9,9 +9,7 @@
 
 from __future__ import annotations
 
-import os
 import re
-import tempfile
 from pathlib import Path
 from typing import Sequence
 
@@ -19,6 +17,7 @@ import numpy as np
 import torch
 from PIL import Image, ImageDraw
 
+from pipeline.atomic import atomic_file
 from pipeline.evaluate import render_turntable
 
 BORDER = 2
@@ -55,11 +54,8 @@ def grid_image(cells: Sequence[Sequence[np.ndarray]], labels: Sequence[str] | No
 
 def save_png(img: Image.Image, path: Path) -> None:
     """Atomic PNG write."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".png")
-    os.close(fd)
-    img.save(tmp, format="PNG")
-    os.replace(tmp, path)
+    with atomic_file(path) as tmp:
+        img.save(tmp, format="PNG")
 
 
 def meanshape_figure(arrays: dict, out: Path, title: str) -> None:
@@ -106,11 +102,9 @@ def weights_figure(arrays: dict, out: Path, title: str) -> None:
     ax.set_title(title)
     ax.legend(fontsize=8)
     fig.tight_layout()
-    fd, tmp = tempfile.mkstemp(dir=out.parent, prefix=f".{out.name}.", suffix=".png")
-    os.close(fd)
-    fig.savefig(tmp)
+    with atomic_file(out) as tmp:
+        fig.savefig(tmp)
     plt.close(fig)
-    os.replace(tmp, out)
 
 
 def read_obj(path: Path) -> tuple[torch.Tensor, torch.Tensor]:

@@ -48,8 +48,6 @@ from __future__ import annotations
 import json
 import math
 import os
-import shutil
-import tempfile
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -58,6 +56,7 @@ import numpy as np
 import torch
 from PIL import Image, ImageOps, UnidentifiedImageError
 
+from pipeline.atomic import atomic_dir
 from pipeline.evaluate import render_turntable
 from pipeline.geometry import hamilton_product, quaternion_to_euler
 from pipeline.model import MCMR
@@ -533,15 +532,6 @@ map_Kd texture.png
 """
 
 
-def _atomic_dir(target: Path):
-    target.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(dir=target.parent, prefix=f".{target.name}.tmp-"))
-    umask = os.umask(0)
-    os.umask(umask)
-    tmp.chmod(0o777 & ~umask)  # mkdtemp makes 0700; the output is an ordinary folder
-    return tmp
-
-
 def export(
     rec: Reconstruction, out_dir: str | os.PathLike, turntable_size: int = 256
 ) -> Path:
@@ -560,8 +550,9 @@ def export(
     import trimesh
 
     out_dir = Path(out_dir)
-    tmp = _atomic_dir(out_dir)
-    try:
+    if (out_dir.exists() or out_dir.is_symlink()) and not out_dir.is_dir():
+        raise ReconstructError(f"{out_dir}: exists and is not a folder")
+    with atomic_dir(out_dir) as tmp:
         verts, faces, uv = export_uv(
             rec.verts, rec.faces, rec.sphere_verts, tuple(rec.texture.shape[1:])
         )
@@ -604,20 +595,6 @@ def export(
             Image.fromarray((strip * 255 + 0.5).astype(np.uint8)).save(
                 tmp / "turntable.png"
             )
-        old = None
-        if out_dir.exists() or out_dir.is_symlink():
-            if not out_dir.is_dir():
-                raise ReconstructError(f"{out_dir}: exists and is not a folder")
-            old = Path(
-                tempfile.mkdtemp(dir=out_dir.parent, prefix=f".{out_dir.name}.old-")
-            )
-            os.replace(out_dir, old)
-        os.replace(tmp, out_dir)
-        if old is not None:
-            shutil.rmtree(old, ignore_errors=True)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
     return out_dir
 
 

@@ -2,11 +2,10 @@
 
 from __future__ import annotations
 
-import os
-import tempfile
 from pathlib import Path
 from typing import Any
 
+from pipeline.atomic import atomic_write_text
 from pipeline.config import Params
 from pipeline.tables import FilledTable, to_markdown
 
@@ -52,11 +51,7 @@ def write_reports_readme(path: Path, tables: list[FilledTable], claims: list[dic
         links = ", ".join(f"[{s}](figures/{figure_name(kind, s)})" for s in params.settings)
         lines.append(f"- {title}: {links}")
     text = "\n".join(lines) + "\n"
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".README.")
-    with os.fdopen(fd, "w") as f:
-        f.write(text)
-    os.replace(tmp, path)
+    atomic_write_text(path, text)
 
 
 def _fmt(v: Any) -> str:

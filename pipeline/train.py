@@ -46,6 +46,7 @@ import torch.distributed as dist
 from torch.utils.data import DataLoader, Dataset, DistributedSampler
 from tqdm import tqdm
 
+from pipeline.atomic import atomic_file, atomic_write_text
 from pipeline.checkpoint import (
     load_checkpoint,
     rng_state,
@@ -119,23 +120,15 @@ def _worker_init(worker_id: int) -> None:
     random.seed(s)
 
 
-def _atomic_write_text(path: Path, text: str) -> None:
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    tmp.write_text(text)
-    os.replace(tmp, path)
-
-
 def _write_history(out_dir: Path, history: list[dict[str, Any]]) -> None:
-    _atomic_write_text(out_dir / HISTORY_JSON, json.dumps(history, indent=1))
+    atomic_write_text(out_dir / HISTORY_JSON, json.dumps(history, indent=1))
     keys: list[str] = []
     for row in history:
         keys += [k for k in row if k not in keys]
-    tmp = out_dir / f".{HISTORY_CSV}.tmp{os.getpid()}"
-    with open(tmp, "w", newline="") as fh:
+    with atomic_file(out_dir / HISTORY_CSV) as tmp, open(tmp, "w", newline="") as fh:
         w = csv.DictWriter(fh, fieldnames=keys)
         w.writeheader()
         w.writerows(history)
-    os.replace(tmp, out_dir / HISTORY_CSV)
 
 
 def write_obj(path: Path, verts: torch.Tensor, faces: torch.Tensor) -> Path:

@@ -8,8 +8,6 @@ for the figures), and logs the numbers into the setting's MLflow training run.
 from __future__ import annotations
 
 import json
-import os
-import shutil
 import sys
 import time
 
@@ -17,11 +15,12 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from pipeline.atomic import atomic_dir, write_json
 from pipeline.checkpoint import load_model
 from pipeline.data.loader import CropDataset
 from pipeline.evaluate import evaluate
 from pipeline.tables import setting_experiment
-from stages.common import DATA, MODELS, REPORTS, params_or_exit, write_json
+from stages.common import DATA, MODELS, REPORTS, params_or_exit
 from stages.tracking import stage_run
 
 
@@ -56,12 +55,8 @@ def main(name: str) -> None:
     m["pretrained_used"] = bool(setting.pretrained and params.model.imagenet_weights is not None)
     m["percept_enabled"] = params.loss.vgg_weights is not None
     m["eval_seconds"] = time.perf_counter() - t0
-    tmp = eval_dir.with_name(f".{name}.tmp-{os.getpid()}")
-    shutil.rmtree(tmp, ignore_errors=True)
-    tmp.mkdir(parents=True)
-    np.savez_compressed(tmp / "figures.npz", **result.figures)
-    shutil.rmtree(eval_dir, ignore_errors=True)
-    os.replace(tmp, eval_dir)
+    with atomic_dir(eval_dir) as tmp:
+        np.savez_compressed(tmp / "figures.npz", **result.figures)
     write_json(metrics_path, m)
     # The train run is keyed by the digest it was trained with (an eval-only change keeps it).
     stamp = MODELS / name / "params_digest.txt"

@@ -3,11 +3,10 @@
 from __future__ import annotations
 
 import json
-import os
-import shutil
 
 import numpy as np
 
+from pipeline.atomic import atomic_dir
 from pipeline.data.synth import contact_sheet
 from pipeline.figures import evolution_figure, grid_image, meanshape_figure, qualitative_figure, save_png, weights_figure
 from pipeline.reports import figure_name
@@ -18,28 +17,24 @@ FIGURES = REPORTS / "figures"
 
 def main() -> None:
     params = params_or_exit()
-    tmp = FIGURES.with_name(f".figures.tmp-{os.getpid()}")
-    shutil.rmtree(tmp, ignore_errors=True)
-    tmp.mkdir(parents=True)
-    if params.data.source == "synthetic":
-        contact_sheet([DATA / "synth" / "p3d", DATA / "synth" / "cub"], tmp / "synth_samples.png")
-    for name in params.settings:
-        npz = REPORTS / "eval" / name / "figures.npz"
-        if not npz.exists():
-            alias = MODELS / name / "alias.json"
-            note = json.loads(alias.read_text())["reason"] if alias.exists() else "not evaluated"
-            for kind in ("meanshapes", "qualitative", "evolution", "weights"):
-                save_png(grid_image([[np.ones((3, 8, 8))]], [note[:18]]), tmp / figure_name(kind, name))
-            continue
-        with np.load(npz) as z:
-            arrays = {k: z[k] for k in z.files}
-        meanshape_figure(arrays, tmp / figure_name("meanshapes", name), name)
-        qualitative_figure(arrays, tmp / figure_name("qualitative", name))
-        weights_figure(arrays, tmp / figure_name("weights", name), name)
-        if not evolution_figure(MODELS / name, tmp / figure_name("evolution", name)):
-            save_png(grid_image([[np.ones((3, 8, 8))]], ["no artifacts"]), tmp / figure_name("evolution", name))
-    shutil.rmtree(FIGURES, ignore_errors=True)
-    os.replace(tmp, FIGURES)
+    with atomic_dir(FIGURES) as tmp:
+        if params.data.source == "synthetic":
+            contact_sheet([DATA / "synth" / "p3d", DATA / "synth" / "cub"], tmp / "synth_samples.png")
+        for name in params.settings:
+            npz = REPORTS / "eval" / name / "figures.npz"
+            if not npz.exists():
+                alias = MODELS / name / "alias.json"
+                note = json.loads(alias.read_text())["reason"] if alias.exists() else "not evaluated"
+                for kind in ("meanshapes", "qualitative", "evolution", "weights"):
+                    save_png(grid_image([[np.ones((3, 8, 8))]], [note[:18]]), tmp / figure_name(kind, name))
+                continue
+            with np.load(npz) as z:
+                arrays = {k: z[k] for k in z.files}
+            meanshape_figure(arrays, tmp / figure_name("meanshapes", name), name)
+            qualitative_figure(arrays, tmp / figure_name("qualitative", name))
+            weights_figure(arrays, tmp / figure_name("weights", name), name)
+            if not evolution_figure(MODELS / name, tmp / figure_name("evolution", name)):
+                save_png(grid_image([[np.ones((3, 8, 8))]], ["no artifacts"]), tmp / figure_name("evolution", name))
     print(f"wrote {len(list(FIGURES.glob('*.png')))} figures to {FIGURES}")
 
 

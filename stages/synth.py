@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import sys
 
-from pipeline.data.io import atomic_dir, write_json
+from pipeline.atomic import atomic_dir, write_json
 from pipeline.data.synth import generate
 from stages.common import DATA, params_or_exit
 

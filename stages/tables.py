@@ -3,12 +3,11 @@
 from __future__ import annotations
 
 import json
-import os
-import shutil
 
+from pipeline.atomic import atomic_dir, write_json
 from pipeline.tables import build_tables, summarize_claims, to_csv, to_latex, to_markdown
 from pipeline.reports import write_reports_readme
-from stages.common import REPORTS, params_or_exit, write_json
+from stages.common import REPORTS, params_or_exit
 from stages.tracking import stage_run
 
 METRICS, TABLES = REPORTS / "metrics", REPORTS / "tables"
@@ -22,17 +21,13 @@ def main() -> None:
         if path.exists():
             metrics[name] = json.loads(path.read_text())
     tables = build_tables(metrics, params)
-    tmp = TABLES.with_name(f".tables.tmp-{os.getpid()}")
-    shutil.rmtree(tmp, ignore_errors=True)
-    tmp.mkdir(parents=True)
-    for t in tables:
-        (tmp / f"{t.name}.md").write_text(to_markdown(t))
-        (tmp / f"{t.name}.tex").write_text(to_latex(t))
-        (tmp / f"{t.name}.csv").write_text(to_csv(t))
     claims = summarize_claims(metrics)
-    write_json(tmp / "claims.json", claims)
-    shutil.rmtree(TABLES, ignore_errors=True)
-    os.replace(tmp, TABLES)
+    with atomic_dir(TABLES) as tmp:
+        for t in tables:
+            (tmp / f"{t.name}.md").write_text(to_markdown(t))
+            (tmp / f"{t.name}.tex").write_text(to_latex(t))
+            (tmp / f"{t.name}.csv").write_text(to_csv(t))
+        write_json(tmp / "claims.json", claims)
     write_reports_readme(REPORTS / "README.md", tables, claims, params)
     with stage_run("tables", "tables", "tables", params.digest()) as mlflow:
         mlflow.log_artifacts(str(TABLES), artifact_path="tables")

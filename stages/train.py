@@ -11,10 +11,11 @@ import sys
 
 import torch
 
+from pipeline.atomic import write_json
 from pipeline.data.loader import CropDataset
 from pipeline.tables import setting_experiment, setting_tables
 from pipeline.train import fit
-from stages.common import DATA, MODELS, REPORTS, params_or_exit, write_json
+from stages.common import DATA, MODELS, REPORTS, params_or_exit
 from stages.tracking import stage_run
 
 

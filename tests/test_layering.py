@@ -11,12 +11,13 @@ PIPELINE = ROOT / "pipeline"
 # pipeline sub-package -> the pipeline layers it may import (itself included).
 ALLOWED = {
     "config": set(),
+    "atomic": set(),
     "geometry": {"geometry"},
     "render": {"geometry", "render"},
     "metrics": {"geometry", "render", "metrics"},
     "losses": {"geometry", "render", "metrics", "losses"},
     "model": {"config", "geometry", "render", "metrics", "losses", "model"},
-    "data": {"config", "geometry", "render", "data"},
+    "data": {"atomic", "config", "geometry", "render", "data"},
 }
 # Third-party imports allowed in the lowest layers (stdlib is always allowed).
 THIRD_PARTY = {"geometry": {"torch"}, "render": {"torch"}}

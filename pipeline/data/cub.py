@@ -67,7 +67,6 @@ from pipeline.data.io import (
     as_array,
     as_float,
     as_struct_list,
-    atomic_dir,
     check_bbox,
     check_camera,
     collection_meta,
@@ -77,10 +76,10 @@ from pipeline.data.io import (
     load_mat,
     manifest_frame,
     matlab_box_to_continuous,
-    write_json,
     write_manifest,
     write_mask,
 )
+from pipeline.atomic import atomic_dir, write_json
 from pipeline.data.masks import apply_bbox_rule
 from pipeline.data.schema import FORMAT_VERSION, SPLITS
 from pipeline.geometry.quaternion import matrix_to_quaternion

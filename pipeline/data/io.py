@@ -3,9 +3,6 @@
 - :class:`DataError` (a ``ValueError``) names the file, the record and the field of
   every bad input; ``reason`` is a short key used to count skipped records.
 - :class:`BadRecords` applies ``on_bad_record`` ("error": raise, "skip": count + log).
-- :func:`atomic_dir` / :class:`AtomicDir`: a folder is written under a temporary name
-  next to its target and swapped in with ``os.replace`` only when complete, so a
-  killed stage leaves the previous output intact.
 - Image / mask / ``.mat`` readers that turn every failure into a :class:`DataError`.
 - Manifest (parquet) read / write with the column sets of :mod:`pipeline.data.schema`.
 
@@ -21,12 +18,8 @@ import json
 import logging
 import math
 import os
-import re
-import shutil
-import tempfile
 from collections import Counter
-from collections.abc import Iterable, Iterator, Sequence
-from contextlib import contextmanager
+from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -113,129 +106,6 @@ class BadRecords:
             "skipped_total": self.total,
             "skipped_examples": list(self.examples),
         }
-
-
-# ----------------------------------------------------------------------------- atomic
-
-
-def _pid_alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
-
-
-_TMP_RE = re.compile(r"^\.(?P<name>.+)\.(?P<kind>tmp|old)-(?P<pid>\d+)-[^.]+$")
-
-
-def _housekeep(target: Path) -> None:
-    """Restore a backup left by a swap killed half-way; drop dead writers' temp dirs."""
-    parent = target.parent
-    if not parent.is_dir():
-        return
-    backups = []
-    for p in parent.iterdir():
-        m = _TMP_RE.match(p.name)
-        if not m or m.group("name") != target.name:
-            continue
-        if _pid_alive(int(m.group("pid"))):
-            continue  # a live writer (maybe this process) owns it
-        if m.group("kind") == "old":
-            backups.append(p)
-        else:
-            shutil.rmtree(p, ignore_errors=True)
-    backups.sort(key=lambda p: p.stat().st_mtime)
-    if backups and not target.exists():
-        os.replace(backups.pop(), target)
-        logger.warning("restored %s from an interrupted swap", target)
-    for p in backups:
-        shutil.rmtree(p, ignore_errors=True)
-
-
-class AtomicDir:
-    """A folder written under a temporary name and swapped in by :meth:`commit`.
-
-    ``tmp`` is created next to ``target`` (same file system, so ``os.replace`` is a
-    rename). :meth:`commit` renames an existing ``target`` to a backup, renames
-    ``tmp`` to ``target`` and deletes the backup; a process killed between the two
-    renames leaves the backup, which the next writer of ``target`` restores first.
-
-    Args:
-        target: the final folder.
-    """
-
-    def __init__(self, target: str | os.PathLike) -> None:
-        self.target = Path(target)
-        self.target.parent.mkdir(parents=True, exist_ok=True)
-        _housekeep(self.target)
-        self.tmp = Path(
-            tempfile.mkdtemp(
-                prefix=f".{self.target.name}.tmp-{os.getpid()}-", dir=self.target.parent
-            )
-        )
-        self._done = False
-
-    def commit(self) -> Path:
-        """Swap the temporary folder in; returns ``target``."""
-        if self._done:
-            raise RuntimeError(f"{self.target}: already committed or aborted")
-        backup = None
-        if self.target.exists() or self.target.is_symlink():
-            backup = (
-                self.target.parent
-                / f".{self.target.name}.old-{os.getpid()}-{os.urandom(4).hex()}"
-            )
-            os.replace(self.target, backup)
-        os.replace(self.tmp, self.target)
-        self._done = True
-        if backup is not None:
-            if backup.is_dir() and not backup.is_symlink():
-                shutil.rmtree(backup, ignore_errors=True)
-            else:
-                backup.unlink()
-        return self.target
-
-    def abort(self) -> None:
-        """Delete the temporary folder; ``target`` is untouched."""
-        if not self._done:
-            shutil.rmtree(self.tmp, ignore_errors=True)
-            self._done = True
-
-
-@contextmanager
-def atomic_dir(target: str | os.PathLike) -> Iterator[Path]:
-    """Context manager: yields a temporary folder that replaces ``target`` on success.
-
-    On any exception (including ``KeyboardInterrupt``) the temporary folder is
-    removed and ``target`` keeps its previous content.
-    """
-    d = AtomicDir(target)
-    try:
-        yield d.tmp
-    except BaseException:
-        d.abort()
-        raise
-    d.commit()
-
-
-def write_json(path: str | os.PathLike, obj: Any) -> None:
-    """Write ``obj`` as indented, key-sorted JSON (used inside atomic folders)."""
-    Path(path).write_text(json.dumps(_jsonable(obj), indent=2, sort_keys=True) + "\n")
-
-
-def _jsonable(x: Any) -> Any:
-    if isinstance(x, dict):
-        return {str(k): _jsonable(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_jsonable(v) for v in x]
-    if isinstance(x, np.generic):
-        return x.item()
-    if isinstance(x, Path):
-        return str(x)
-    return x
 
 
 def read_json(path: str | os.PathLike, field: str | None = None) -> Any:

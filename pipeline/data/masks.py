@@ -93,7 +93,6 @@ from pipeline.data.io import (
     as_array,
     as_float,
     as_struct_list,
-    atomic_dir,
     get_field,
     has_field,
     load_mat,
@@ -101,9 +100,9 @@ from pipeline.data.io import (
     read_manifest,
     read_mask,
     resolve_image,
-    write_json,
     write_mask,
 )
+from pipeline.atomic import atomic_dir, write_json
 from pipeline.data.schema import FORMAT_VERSION
 
 if TYPE_CHECKING:

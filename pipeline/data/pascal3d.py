@@ -98,7 +98,6 @@ from pipeline.data.io import (
     as_array,
     as_float,
     as_struct_list,
-    atomic_dir,
     check_bbox,
     check_camera,
     collection_meta,
@@ -109,9 +108,9 @@ from pipeline.data.io import (
     manifest_frame,
     matlab_box_to_continuous,
     read_mask,
-    write_json,
     write_manifest,
 )
+from pipeline.atomic import atomic_dir, write_json
 from pipeline.data.masks import apply_bbox_rule, detect_mask_format, import_masks
 from pipeline.data.schema import P3D_CLASSES
 from pipeline.geometry.quaternion import matrix_to_quaternion

@@ -41,7 +41,6 @@ import torch
 from PIL import Image
 
 from pipeline.data.io import (
-    AtomicDir,
     BadRecords,
     DataError,
     check_bbox,
@@ -52,9 +51,9 @@ from pipeline.data.io import (
     read_manifest,
     read_mask,
     resolve_image,
-    write_json,
     write_manifest,
 )
+from pipeline.atomic import AtomicDir, write_json
 from pipeline.data.masks import apply_bbox_rule
 from pipeline.data.schema import CROP_COLUMNS, FORMAT_VERSION, SOURCE_COLUMNS, SPLITS
 from pipeline.geometry.camera import crop_camera

@@ -44,8 +44,8 @@ Determinism. Every instance draws from its own ``numpy`` generator seeded by
 or counts (instance k of a sub-type is the same whatever ``p3d_per_subtype``, only
 its split may change); torch runs on one thread while generating (restored after);
 PNGs use a fixed compression level, npz members a fixed zip timestamp, ids are
-sorted and ``meta.json`` has no timestamps. Output is built in ``<out>.tmp-<pid>``
-and moved onto ``out`` with ``os.replace`` (an old ``out`` is removed first).
+sorted and ``meta.json`` has no timestamps. Output is written atomically
+(:func:`pipeline.atomic.atomic_dir`).
 """
 
 from __future__ import annotations
@@ -53,8 +53,6 @@ from __future__ import annotations
 import io
 import json
 import math
-import os
-import shutil
 import zipfile
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -68,6 +66,7 @@ from PIL import Image, ImageDraw
 from pycocotools import mask as mask_utils
 from tqdm import tqdm
 
+from pipeline.atomic import atomic_dir
 from pipeline.config import SynthParams
 from pipeline.data import schema
 from pipeline.data.masks import mask_bbox
@@ -552,29 +551,22 @@ def _generate(
 ) -> dict:
     # one torch thread while generating: float reductions then do not depend on the
     # thread count, so the bytes are the same on any machine (restored afterwards)
-    out = Path(out_dir)
-    tmp = out.parent / f"{out.name}.tmp-{os.getpid()}"
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
     try:
-        return _generate_unpinned(out, tmp, family, params, progress, batch_size)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)  # a failed run leaves the old output
-        raise
+        with atomic_dir(out_dir) as tmp:  # a failed run leaves the old output
+            return _generate_unpinned(tmp, family, params, progress, batch_size)
     finally:
         torch.set_num_threads(threads)
 
 
 def _generate_unpinned(
-    out: Path,
     tmp: Path,
     family: str,
     params: SynthParams,
     progress: bool,
     batch_size: int,
 ) -> dict:
-    if tmp.exists():
-        shutil.rmtree(tmp)
     mask_dirs = ["pointrend", "maskrcnn"] + (["gt"] if family == "cub" else [])
     for d in ["images", "shapes"] + [f"masks/{m}" for m in mask_dirs]:
         (tmp / d).mkdir(parents=True)
@@ -671,9 +663,6 @@ def _generate_unpinned(
         json.dump(dets, fh, separators=(",", ":"))
     meta = _meta(family, params, rows)
     (tmp / "meta.json").write_text(json.dumps(meta, indent=2, sort_keys=True))
-    if out.exists():
-        shutil.rmtree(out)
-    os.replace(tmp, out)
     return meta
 
 

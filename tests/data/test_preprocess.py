@@ -397,7 +397,7 @@ def test_split_with_every_record_skipped_is_empty_not_missing(col, tmp_path):
 
 
 def test_atomic_dir_restores_a_swap_killed_half_way(tmp_path):
-    from pipeline.data.io import AtomicDir, atomic_dir
+    from pipeline.atomic import AtomicDir, atomic_dir
 
     target = tmp_path / "out"
     with atomic_dir(target) as tmp:
