@@ -41,7 +41,7 @@ def _splits(text: str):
 
 def _import_cub(args: argparse.Namespace) -> int:
     from pipeline.data.cub import import_cub
-    from pipeline.data.io import DataError
+    from pipeline.data.errors import DataError
 
     try:
         meta = import_cub(args.images, args.annotations, _splits(args.split), args.out,
@@ -54,7 +54,7 @@ def _import_cub(args: argparse.Namespace) -> int:
 
 
 def _import_pascal3d(args: argparse.Namespace) -> int:
-    from pipeline.data.io import DataError
+    from pipeline.data.errors import DataError
     from pipeline.data.pascal3d import import_pascal3d
 
     try:

@@ -12,7 +12,8 @@ import sys
 from pathlib import Path
 
 from pipeline.data.cub import import_cub
-from pipeline.data.io import DataError, read_manifest
+from pipeline.data.errors import DataError
+from pipeline.data.manifest import read_manifest
 from pipeline.atomic import atomic_dir
 from pipeline.data.pascal3d import import_pascal3d
 from pipeline.data.schema import P3D_CLASSES, SPLITS

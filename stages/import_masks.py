@@ -13,7 +13,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from pipeline.data.io import DataError
+from pipeline.data.errors import DataError
 from pipeline.data.masks import gt_mask_chain, import_masks, import_masks_with_fallback
 from stages.common import DATA, params_or_exit
 

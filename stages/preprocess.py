@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import sys
 
-from pipeline.data.io import DataError
+from pipeline.data.errors import DataError
 from pipeline.data.preprocess import preprocess
 from stages.common import DATA, params_or_exit
 

@@ -61,23 +61,23 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from pipeline.data.io import (
-    BadRecords,
-    DataError,
-    as_array,
-    as_float,
-    as_struct_list,
+from pipeline.data.errors import BadRecords, DataError
+from pipeline.data.images import image_size, write_mask
+from pipeline.data.manifest import (
     check_bbox,
     check_camera,
     collection_meta,
+    manifest_frame,
+    write_manifest,
+)
+from pipeline.data.matlab import (
+    as_array,
+    as_float,
+    as_struct_list,
     get_field,
     has_field,
-    image_size,
     load_mat,
-    manifest_frame,
     matlab_box_to_continuous,
-    write_manifest,
-    write_mask,
 )
 from pipeline.atomic import atomic_dir, write_json
 from pipeline.data.masks import apply_bbox_rule

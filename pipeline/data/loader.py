@@ -33,7 +33,8 @@ import pandas as pd
 import torch
 import torch.nn.functional as F
 
-from pipeline.data.io import DataError, read_manifest
+from pipeline.data.errors import DataError
+from pipeline.data.manifest import read_manifest
 from pipeline.data.schema import CROP_COLUMNS, SOURCE_COLUMNS, SPLITS
 from pipeline.geometry.camera import flip_camera
 

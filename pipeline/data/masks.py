@@ -87,20 +87,16 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from pipeline.data.io import (
-    BadRecords,
-    DataError,
+from pipeline.data.errors import BadRecords, DataError, read_json
+from pipeline.data.images import read_mask, write_mask
+from pipeline.data.manifest import read_manifest, resolve_image
+from pipeline.data.matlab import (
     as_array,
     as_float,
     as_struct_list,
     get_field,
     has_field,
     load_mat,
-    read_json,
-    read_manifest,
-    read_mask,
-    resolve_image,
-    write_mask,
 )
 from pipeline.atomic import atomic_dir, write_json
 from pipeline.data.schema import FORMAT_VERSION
@@ -1481,7 +1477,7 @@ def generate_maskrcnn_masks(
     from torchvision.models.detection import maskrcnn_resnet50_fpn
     from tqdm import tqdm
 
-    from pipeline.data.io import read_image
+    from pipeline.data.images import read_image
 
     collection_dir = Path(collection_dir)
     weights = Path(weights)

@@ -40,16 +40,13 @@ import numpy as np
 import torch
 from PIL import Image
 
-from pipeline.data.io import (
-    BadRecords,
-    DataError,
+from pipeline.data.errors import BadRecords, DataError, read_json
+from pipeline.data.images import open_image, read_mask
+from pipeline.data.manifest import (
     check_bbox,
     check_camera,
     manifest_frame,
-    open_image,
-    read_json,
     read_manifest,
-    read_mask,
     resolve_image,
     write_manifest,
 )

@@ -12,7 +12,7 @@ import torch
 from PIL import Image
 
 from pipeline.data.cub import SFM_TO_CANONICAL, import_cub, sfm_to_camera
-from pipeline.data.io import DataError
+from pipeline.data.errors import DataError
 from pipeline.data.loader import CropDataset
 from pipeline.data.preprocess import preprocess
 from pipeline.geometry import quaternion_to_matrix

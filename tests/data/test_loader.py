@@ -8,7 +8,8 @@ import pytest
 import torch
 from PIL import Image
 
-from pipeline.data.io import DataError, manifest_frame
+from pipeline.data.errors import DataError
+from pipeline.data.manifest import manifest_frame
 from pipeline.data.loader import (
     CropDataset,
     class_names,

@@ -11,7 +11,8 @@ import torch
 from PIL import Image
 
 from pipeline.config import RealDataParams
-from pipeline.data.io import DataError, manifest_frame
+from pipeline.data.errors import DataError
+from pipeline.data.manifest import manifest_frame
 from pipeline.data.masks import (
     apply_bbox_rule,
     box_iou,

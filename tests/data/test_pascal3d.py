@@ -12,7 +12,7 @@ import scipy.io as sio
 import torch
 from PIL import Image
 
-from pipeline.data.io import DataError
+from pipeline.data.errors import DataError
 from pipeline.data.masks import encode_rle
 from pipeline.data.pascal3d import (
     CAD_TO_CANONICAL,

@@ -12,7 +12,8 @@ import torch
 from PIL import Image
 
 from pipeline.data import preprocess as prep
-from pipeline.data.io import DataError, manifest_frame
+from pipeline.data.errors import DataError
+from pipeline.data.manifest import manifest_frame
 from pipeline.data.preprocess import preprocess, square_box
 from pipeline.data.schema import CROP_COLUMNS, SOURCE_COLUMNS
 from pipeline.geometry import quaternion_to_matrix
