@@ -54,9 +54,16 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from PIL import Image, ImageOps, UnidentifiedImageError
+from PIL import Image
 
 from pipeline.atomic import atomic_dir
+from pipeline.data.errors import DataError
+from pipeline.data.images import (
+    open_user_image,
+    read_user_image,
+    read_user_mask,
+    user_image_array,
+)
 from pipeline.evaluate import render_turntable
 from pipeline.geometry import hamilton_product, quaternion_to_euler
 from pipeline.model import MCMR
@@ -72,12 +79,10 @@ IMAGE_SUFFIXES = {
     ".gif",
     ".ppm",
 }
-MAX_PIXELS = 64_000_000  # refuse larger images (decompression bombs, 8k x 8k)
 PAD_FACTOR = 0.05  # bbox padding: train / validation crops (module docstring)
 # Canonical (y down, z away) -> export (y up, z toward the viewer): 180 deg about x.
 EXPORT_AXES = (1.0, -1.0, -1.0)
 _Q_EXPORT = (0.0, 1.0, 0.0, 0.0)  # (w, x, y, z) of that rotation
-_SIXTEEN_BIT = ("I;16", "I;16B", "I;16L", "I;16N")
 
 
 class ReconstructError(ValueError):
@@ -152,87 +157,39 @@ class Reconstruction:
 # ----------------------------------------------------------------------------- input
 
 
-def _open(path: str | os.PathLike, what: str = "image") -> Image.Image:
-    """Decode a file (EXIF orientation applied); every failure names the file."""
-    path = Path(path)
-    if not path.exists():
-        raise ReconstructError(f"{path}: no such file")
-    if not path.is_file():
-        raise ReconstructError(f"{path}: not a file")
-    if path.stat().st_size == 0:
-        raise ReconstructError(f"{path}: empty file")
-    try:
-        with Image.open(path) as im:
-            if im.width * im.height > MAX_PIXELS:
-                raise ReconstructError(
-                    f"{path}: {what} too large ({im.width} x {im.height} > {MAX_PIXELS} "
-                    "pixels); downscale it first"
-                )
-            im.load()
-            out = ImageOps.exif_transpose(im)
-            out = out if out is not im else im.copy()
-    except ReconstructError:
-        raise
-    except Image.DecompressionBombError as e:
-        raise ReconstructError(
-            f"{path}: {what} too large ({e}); downscale it first"
-        ) from None
-    except (UnidentifiedImageError, OSError, SyntaxError, ValueError, EOFError) as e:
-        raise ReconstructError(f"{path}: not a readable {what} ({e})") from None
-    if out.width == 0 or out.height == 0:
-        raise ReconstructError(f"{path}: {what} has no pixels")
-    return out
-
-
-def _to_array(im: Image.Image) -> np.ndarray:
-    """(H, W, 3) uint8 for 8-bit images, float32 in [0, 1] for 16-bit / float ones."""
-    if im.mode in _SIXTEEN_BIT or im.mode in ("I", "F"):
-        a = np.asarray(im, dtype=np.float32)
-        if im.mode == "F":
-            hi = 1.0 if a.max(initial=0) <= 1 else 255.0
-        elif im.mode in _SIXTEEN_BIT or a.max(initial=0) > 255:
-            hi = 65535.0  # 'I' is how older Pillows open 16-bit PNGs
-        else:
-            hi = 255.0
-        return np.repeat(np.clip(a / hi, 0, 1)[..., None], 3, -1)
-    if im.mode in ("RGBA", "LA", "PA", "La", "RGBa") or (
-        im.mode == "P" and "transparency" in im.info
-    ):
-        rgba = np.asarray(im.convert("RGBA"), dtype=np.uint16)
-        # straight alpha over black (the crops' value outside the image), rounded
-        return ((rgba[..., :3] * rgba[..., 3:] + 127) // 255).astype(np.uint8)
-    return np.asarray(im.convert("RGB"), dtype=np.uint8)
-
-
 def load_image(path: str | os.PathLike) -> np.ndarray:
     """Decode a user image to (H, W, 3) float32 in [0, 1].
 
-    Grey, palette, CMYK, RGBA (composited on black, as the crops' background) and
-    16-bit images are converted; the EXIF orientation is applied. An image above
-    ``MAX_PIXELS`` or an unreadable / empty file raises :class:`ReconstructError`
-    naming it.
+    See :func:`pipeline.data.images.read_user_image` (grey, palette, CMYK, RGBA over
+    black and 16-bit images are converted; the EXIF orientation is applied).
+
+    Raises:
+        ReconstructError: an unreadable, empty or too large file, naming it.
     """
-    a = _to_array(_open(path))
-    return a.astype(np.float32) / 255.0 if a.dtype == np.uint8 else a
+    try:
+        return read_user_image(path)
+    except DataError as e:
+        raise ReconstructError(str(e)) from None
+
+
+def _decode(path: str | os.PathLike) -> np.ndarray:
+    """(H, W, 3) uint8, or float32 in [0, 1] for 16-bit / float images."""
+    try:
+        return user_image_array(open_user_image(path))
+    except DataError as e:
+        raise ReconstructError(str(e)) from None
 
 
 def load_mask(path: str | os.PathLike) -> np.ndarray:
-    """Read a mask image (0/255 or 0/1, any depth; alpha if it has one) as (H, W) bool."""
-    im = _open(path, "mask")
-    if im.mode in ("RGBA", "LA", "PA") or (
-        im.mode == "P" and "transparency" in im.info
-    ):
-        a = np.asarray(im.convert("RGBA"))[..., 3]
-        if a.min() == a.max():  # opaque: use the colours
-            a = np.asarray(im.convert("L"))
-    elif im.mode in _SIXTEEN_BIT or im.mode in ("I", "F"):
-        a = np.asarray(im, dtype=np.float64)
-    else:
-        a = np.asarray(im.convert("L"))
-    hi = float(a.max(initial=0))
-    # 0/1 files are binary already; otherwise threshold at half the full scale
-    thr = 0.5 if hi <= 1 else (32767.5 if hi > 255 else 127.5)
-    return a > thr
+    """Read a mask image (0/255 or 0/1, any depth; alpha if it has one) as (H, W) bool.
+
+    Raises:
+        ReconstructError: an unreadable, empty or too large file, naming it.
+    """
+    try:
+        return read_user_mask(path)
+    except DataError as e:
+        raise ReconstructError(str(e)) from None
 
 
 def mask_bbox(
@@ -382,9 +339,9 @@ def reconstruct(
 
 def _as_array(image, name: str) -> np.ndarray:
     if isinstance(image, (str, os.PathLike)):
-        return _to_array(_open(image))
+        return _decode(image)
     if isinstance(image, Image.Image):
-        return _to_array(image)
+        return user_image_array(image)
     a = np.asarray(image)
     if a.ndim == 2:
         a = np.repeat(a[..., None], 3, -1)
@@ -684,7 +641,7 @@ def reconstruct_files(
         crops, boxes, ok, sizes = [], [], [], []
         for f in chunk:
             try:
-                arr = _to_array(_open(f))
+                arr = _decode(f)
                 bbox = _bbox_from(arr, bb.get(_key(f)), mm.get(_key(f)), str(f))
                 crop, box = crop_image(arr, bbox, size, str(f))
                 crops.append(crop)

@@ -21,6 +21,7 @@ from PIL import Image
 from pipeline import reconstruct as R
 from pipeline.__main__ import main
 from pipeline.checkpoint import FORMAT_VERSION, load_model, save_checkpoint
+from pipeline.data import images
 from pipeline.data.preprocess import square_box
 from pipeline.geometry import project, sphere_uv
 from pipeline.model import MCMR
@@ -387,7 +388,7 @@ def test_bad_inputs_in_folder(ckpt, tmp_path, capsys):
 
 def test_max_pixels_monkeypatched(ckpt, tmp_path, capsys, monkeypatch):
     img = _photo(tmp_path / "p.png")
-    monkeypatch.setattr(R, "MAX_PIXELS", 1000)
+    monkeypatch.setattr(images, "MAX_PIXELS", 1000)
     code, _, err = _run(capsys, img, "--checkpoint", ckpt, "--out", tmp_path / "o")
     assert code == 1 and f"{img}: image too large (90 x 70 > 1000 pixels)" in err
 

@@ -11,7 +11,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from PIL import Image
+from PIL import Image, ImageOps, UnidentifiedImageError
 
 from pipeline.data.errors import DataError
 
@@ -129,3 +129,103 @@ def write_mask(path: str | os.PathLike, mask: np.ndarray) -> None:
     Image.fromarray(np.where(mask, 255, 0).astype(np.uint8), mode="L").save(
         path, optimize=False
     )
+
+
+# ------------------------------------------------------------------ user images
+
+MAX_PIXELS = 64_000_000  # refuse larger images (decompression bombs, 8k x 8k)
+_SIXTEEN_BIT = ("I;16", "I;16B", "I;16L", "I;16N")
+
+
+def _user_error(path: Path, message: str) -> DataError:
+    return DataError(path, None, None, message, reason="unreadable_image")
+
+
+def open_user_image(path: str | os.PathLike, what: str = "image") -> Image.Image:
+    """Decode a user's photo or mask (EXIF orientation applied).
+
+    Unlike :func:`open_image` (dataset images, whose annotations are in the stored
+    pixel grid), the EXIF orientation is applied, as a viewer shows the photo.
+
+    Raises:
+        DataError: missing, empty, unreadable, pixel-less or larger than
+            ``MAX_PIXELS``; the message names the file.
+    """
+    path = Path(path)
+    if not path.exists():
+        raise _user_error(path, "no such file")
+    if not path.is_file():
+        raise _user_error(path, "not a file")
+    if path.stat().st_size == 0:
+        raise _user_error(path, "empty file")
+    try:
+        with Image.open(path) as im:
+            if im.width * im.height > MAX_PIXELS:
+                raise _user_error(
+                    path,
+                    f"{what} too large ({im.width} x {im.height} > {MAX_PIXELS} "
+                    "pixels); downscale it first"
+                )
+            im.load()
+            out = ImageOps.exif_transpose(im)
+            out = out if out is not im else im.copy()
+    except DataError:
+        raise
+    except Image.DecompressionBombError as e:
+        raise _user_error(path, f"{what} too large ({e}); downscale it first") from None
+    except (UnidentifiedImageError, OSError, SyntaxError, ValueError, EOFError) as e:
+        raise _user_error(path, f"not a readable {what} ({e})") from None
+    if out.width == 0 or out.height == 0:
+        raise _user_error(path, f"{what} has no pixels")
+    return out
+
+
+def user_image_array(im: Image.Image) -> np.ndarray:
+    """(H, W, 3) uint8 for 8-bit images, float32 in [0, 1] for 16-bit / float ones."""
+    if im.mode in _SIXTEEN_BIT or im.mode in ("I", "F"):
+        a = np.asarray(im, dtype=np.float32)
+        if im.mode == "F":
+            hi = 1.0 if a.max(initial=0) <= 1 else 255.0
+        elif im.mode in _SIXTEEN_BIT or a.max(initial=0) > 255:
+            hi = 65535.0  # 'I' is how older Pillows open 16-bit PNGs
+        else:
+            hi = 255.0
+        return np.repeat(np.clip(a / hi, 0, 1)[..., None], 3, -1)
+    if im.mode in ("RGBA", "LA", "PA", "La", "RGBa") or (
+        im.mode == "P" and "transparency" in im.info
+    ):
+        rgba = np.asarray(im.convert("RGBA"), dtype=np.uint16)
+        # straight alpha over black (the crops' value outside the image), rounded
+        return ((rgba[..., :3] * rgba[..., 3:] + 127) // 255).astype(np.uint8)
+    return np.asarray(im.convert("RGB"), dtype=np.uint8)
+
+
+def read_user_image(path: str | os.PathLike) -> np.ndarray:
+    """Decode a user image to (H, W, 3) float32 in [0, 1].
+
+    Grey, palette, CMYK, RGBA (composited on black, as the crops' background) and
+    16-bit images are converted; the EXIF orientation is applied. An image above
+    ``MAX_PIXELS`` or an unreadable / empty file raises :class:`DataError`
+    naming it.
+    """
+    a = user_image_array(open_user_image(path))
+    return a.astype(np.float32) / 255.0 if a.dtype == np.uint8 else a
+
+
+def read_user_mask(path: str | os.PathLike) -> np.ndarray:
+    """Read a mask image (0/255 or 0/1, any depth; alpha if it has one) as (H, W) bool."""
+    im = open_user_image(path, "mask")
+    if im.mode in ("RGBA", "LA", "PA") or (
+        im.mode == "P" and "transparency" in im.info
+    ):
+        a = np.asarray(im.convert("RGBA"))[..., 3]
+        if a.min() == a.max():  # opaque: use the colours
+            a = np.asarray(im.convert("L"))
+    elif im.mode in _SIXTEEN_BIT or im.mode in ("I", "F"):
+        a = np.asarray(im, dtype=np.float64)
+    else:
+        a = np.asarray(im.convert("L"))
+    hi = float(a.max(initial=0))
+    # 0/1 files are binary already; otherwise threshold at half the full scale
+    thr = 0.5 if hi <= 1 else (32767.5 if hi > 255 else 127.5)
+    return a > thr
