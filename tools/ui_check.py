@@ -1,6 +1,6 @@
 """Check the MLflow UI of a store: every table experiment and its runs are there.
 
-Usage: python -m stages.ui_check [--port N] [--screenshot reports/figures/mlflow_ui.png]
+Usage: python -m tools.ui_check [--port N] [--screenshot reports/figures/mlflow_ui.png]
            [--tracking-uri URI] [--expect EXPERIMENT=RUN,RUN ...] [--no-browser]
            [--no-dom] [--timeout S] [--window-size W,H] [--report out.json]
 
@@ -376,7 +376,7 @@ def check_ui(
 
 def _args(argv: list[str] | None) -> argparse.Namespace:
     p = argparse.ArgumentParser(
-        prog="python -m stages.ui_check", description=__doc__.split("\n")[0]
+        prog="python -m tools.ui_check", description=__doc__.split("\n")[0]
     )
     p.add_argument("--port", type=int, help="port for mlflow ui (default: a free one)")
     p.add_argument(

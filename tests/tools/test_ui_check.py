@@ -1,4 +1,4 @@
-"""stages.ui_check end to end: a tmp store seen through ``mlflow ui`` and Chromium.
+"""tools.ui_check end to end: a tmp store seen through ``mlflow ui`` and Chromium.
 
 Needs Debian's ``chromium`` (CI: ``apt-get install -y --no-install-recommends
 chromium``); skipped without it. One server start (<= 90 s) for the whole module,
@@ -11,7 +11,8 @@ import shutil
 
 import pytest
 
-from stages import tracking, ui_check
+from stages import tracking
+from tools import ui_check
 
 EXPECTED = {"table3": ["cub_n1", "cub_n14"], "table4": ["aerocar_n1", "aerocar_n2"]}
 

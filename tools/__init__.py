@@ -1,0 +1,1 @@
+"""QA tools that are not DVC stages (the MLflow UI check)."""
