@@ -7,8 +7,7 @@ import json
 import numpy as np
 
 from pipeline.atomic import atomic_dir
-from pipeline.data.synth import contact_sheet
-from pipeline.figures import evolution_figure, grid_image, meanshape_figure, qualitative_figure, save_png, weights_figure
+from pipeline.figures import contact_sheet, evolution_figure, grid_image, meanshape_figure, qualitative_figure, save_png, weights_figure
 from pipeline.reports import figure_name
 from stages.common import DATA, MODELS, REPORTS, params_or_exit
 

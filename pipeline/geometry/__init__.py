@@ -4,9 +4,11 @@ from pipeline.geometry.camera import (
     crop_camera,
     flip_camera,
     ndc_to_pixel,
+    pixel_camera_to_ndc,
     pixel_centers,
     pixel_to_ndc,
     project,
+    project_pixel_camera,
 )
 from pipeline.geometry.checks import check_shape
 from pipeline.geometry.icosphere import icosphere
@@ -41,9 +43,11 @@ __all__ = [
     "matrix_to_quaternion",
     "mesh_edges",
     "ndc_to_pixel",
+    "pixel_camera_to_ndc",
     "pixel_centers",
     "pixel_to_ndc",
     "project",
+    "project_pixel_camera",
     "quaternion_conjugate",
     "quaternion_from_euler",
     "quaternion_geodesic",

@@ -125,3 +125,47 @@ def crop_camera(s: torch.Tensor, t: torch.Tensor, box: torch.Tensor):
     s_crop = 2.0 * s / side
     t_crop = 2.0 * (t - box[:, :2]) / side - 1.0
     return s_crop, t_crop
+
+
+def pixel_camera_to_ndc(s: torch.Tensor, t: torch.Tensor, height: int, width: int):
+    """Per-axis scale and offset that take ``(R v)_xy`` to normalised coordinates.
+
+    Args:
+        s: (N, 1) float, pixel-unit scale.
+        t: (N, 2) float, pixel-unit translation (tx, ty).
+        height: H.
+        width: W.
+
+    Returns:
+        scale (N, 2) ``(2 s / W, 2 s / H)`` and offset (N, 2)
+        ``(2 tx / W - 1, 2 ty / H - 1)``: ``xy_ndc = scale * (R v)_xy + offset``.
+    """
+    size = t.new_tensor([width, height])
+    return 2.0 * s / size, 2.0 * t / size - 1.0
+
+
+def project_pixel_camera(
+    verts: torch.Tensor,
+    s: torch.Tensor,
+    t: torch.Tensor,
+    q: torch.Tensor,
+    height: int,
+    width: int,
+) -> torch.Tensor:
+    """Project canonical vertices with a pixel-unit camera to normalised coordinates.
+
+    Args:
+        verts: (N, V, 3) float.
+        s: (N, 1) float, pixels per canonical unit.
+        t: (N, 2) float, continuous pixel coordinates of the origin.
+        q: (N, 4) float.
+        height: H of the source image.
+        width: W of the source image.
+
+    Returns:
+        (N, V, 3) float, ready for ``rasterize_exact(..., image_size=(H, W))``.
+    """
+    cam = project(verts, torch.ones_like(s), torch.zeros_like(t), q)  # (N, V, 3)
+    scale, offset = pixel_camera_to_ndc(s, t, height, width)
+    xy = cam[..., :2] * scale[:, None, :] + offset[:, None, :]
+    return torch.cat([xy, cam[..., 2:]], dim=-1)

@@ -7,8 +7,8 @@ import trimesh
 from pipeline.config import SynthParams
 from pipeline.data import schema
 from pipeline.data.synth import build_shape, groups, instance_rng
-from pipeline.data.synth_birds import build_bird
-from pipeline.data.synth_parts import (
+from pipeline.data.synth.birds import build_bird
+from pipeline.data.synth.parts import (
     box,
     cylinder,
     ellipsoid,
@@ -20,7 +20,7 @@ from pipeline.data.synth_parts import (
     torus,
     voxel_centers,
 )
-from pipeline.data.synth_shapes import P3D_SUBTYPE_NAMES, build_p3d
+from pipeline.data.synth.shapes import P3D_SUBTYPE_NAMES, build_p3d
 
 
 def _grid_points(res=32):

@@ -1,5 +1,6 @@
 """The synthetic source collections: format, determinism, masks, cameras, flips."""
 
+import importlib
 import json
 from dataclasses import replace
 from pathlib import Path
@@ -15,16 +16,20 @@ from pipeline.config import SynthParams
 from pipeline.data import schema
 from pipeline.data.synth import (
     build_shape,
-    coarse_mask,
-    contact_sheet,
     generate,
     generate_cub,
     generate_p3d,
     groups,
-    project_pixel_camera,
-    tight_bbox,
 )
-from pipeline.geometry import flip_camera, pixel_to_ndc, project, quaternion_from_euler
+from pipeline.data.synth.generate import coarse_mask, tight_bbox
+from pipeline.figures import contact_sheet
+from pipeline.geometry import (
+    flip_camera,
+    pixel_to_ndc,
+    project,
+    project_pixel_camera,
+    quaternion_from_euler,
+)
 from pipeline.render import rasterize_exact
 
 TINY = SynthParams(
@@ -263,8 +268,8 @@ def test_generate_rejects_unknown_family(tmp_path):
 
 
 def test_failed_generation_keeps_old_output_and_no_tmp(tmp_path, monkeypatch):
-    from pipeline.data import synth
-
+    # the package's ``generate`` is the function; the module comes from importlib
+    generate_module = importlib.import_module("pipeline.data.synth.generate")
     out = tmp_path / "cub"
     out.mkdir()
     (out / "old.txt").write_text("old")
@@ -272,7 +277,7 @@ def test_failed_generation_keeps_old_output_and_no_tmp(tmp_path, monkeypatch):
     def boom(*args, **kwargs):
         raise RuntimeError("boom")
 
-    monkeypatch.setattr(synth, "render_scenes", boom)
+    monkeypatch.setattr(generate_module, "render_scenes", boom)
     with pytest.raises(RuntimeError, match="boom"):
         generate_cub(out, TINY, progress=False)
     assert (out / "old.txt").read_text() == "old"

@@ -10,7 +10,7 @@ falling into the 14 types. Some instances spread their wings (most often
 hummingbirds, swallows, gulls and hawks).
 
 Built in a y-up frame with the head toward -z and the feet on y = 0, then turned
-into the canonical y-down frame like ``synth_shapes``.
+into the canonical y-down frame like :mod:`pipeline.data.synth.shapes`.
 """
 
 from __future__ import annotations
@@ -20,7 +20,8 @@ import math
 import numpy as np
 
 from pipeline.data.schema import CUB_SHAPE_TYPES
-from pipeline.data.synth_parts import (
+from pipeline.data.synth.parts import (
+    Y_DOWN,
     Part,
     _frame_z_to,
     cylinder,
@@ -32,7 +33,6 @@ from pipeline.data.synth_parts import (
     rot_x,
     rot_z,
 )
-from pipeline.data.synth_shapes import Y_DOWN
 
 PARAM_NAMES = (
     "bl", "bw", "bh", "pitch", "nl", "na", "hr", "bkl", "bkr", "droop", "flat", "hook",

@@ -86,6 +86,9 @@ def rot_z(a: float) -> np.ndarray:
     return np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]], dtype=np.float64)
 
 
+Y_DOWN = rot_z(math.pi)  # y-up builder frame -> canonical y-down frame
+
+
 def _frame_z_to(d: np.ndarray) -> np.ndarray:
     """A rotation taking +z to the unit vector ``d`` (deterministic, no roll jumps)."""
     d = d / max(np.linalg.norm(d), 1e-12)

@@ -1,8 +1,8 @@
 """The embedded default dataset: procedural Pascal-like and CUB-like source collections.
 
 ``generate_p3d(out_dir, params)`` writes the 12 Pascal3D+ categories (79 procedural
-sub-types, ``synth_shapes``) and ``generate_cub(out_dir, params)`` the bird family
-(14 ``has_shape`` types, ``synth_birds``), each as a **source collection**
+sub-types, :mod:`pipeline.data.synth.shapes`) and ``generate_cub(out_dir, params)`` the
+bird family (14 ``has_shape`` types, :mod:`pipeline.data.synth.birds`), each as a **source collection**
 (``pipeline/data/schema.py``): ``manifest.parquet``, ``images/<id>.png``,
 ``shapes/<id>.npz``, ``masks/pointrend/<id>.png`` (the exact render alpha: the
 PointRend analogue), for birds also ``masks/gt/<id>.png`` (the same exact masks),
@@ -23,7 +23,7 @@ Camera units. The manifest camera is in SOURCE PIXELS (schema):
 To render an H x W image in normalised coordinates (``x = 2u/W - 1``,
 ``y = 2v/H - 1``, ``pixel_to_ndc`` per axis) we project with ``s = 1, t = 0`` and
 scale the axes separately: ``x = (2 s / W) (R v)_x + (2 tx / W - 1)``,
-``y = (2 s / H) (R v)_y + (2 ty / H - 1)`` (:func:`pixel_camera_to_ndc`). Depth is
+``y = (2 s / H) (R v)_y + (2 ty / H - 1)`` (:func:`pipeline.geometry.camera.pixel_camera_to_ndc`). Depth is
 ``(R v)_z``, unscaled.
 
 Masks. ``fine`` = the exact alpha (tight bbox: x0, y0 = min col, row; x1, y1 =
@@ -62,7 +62,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import torch
 import torch.nn.functional as F
-from PIL import Image, ImageDraw
+from PIL import Image
 from pycocotools import mask as mask_utils
 from tqdm import tqdm
 
@@ -70,17 +70,18 @@ from pipeline.atomic import atomic_dir
 from pipeline.config import SynthParams
 from pipeline.data import schema
 from pipeline.data.masks import mask_bbox
-from pipeline.data.synth_birds import bird_colours, build_bird
-from pipeline.data.synth_parts import Shape, assemble, occupancy
-from pipeline.data.synth_shapes import P3D_SUBTYPE_NAMES, build_p3d
-from pipeline.data.synth_texture import (
+from pipeline.data.synth.birds import bird_colours, build_bird
+from pipeline.data.synth.parts import Shape, assemble, occupancy
+from pipeline.data.synth.shapes import P3D_SUBTYPE_NAMES, build_p3d
+from pipeline.data.synth.texture import (
     Appearance,
     background,
     lambert,
     sample_appearance,
     solid_pattern,
 )
-from pipeline.geometry import project, quaternion_from_euler, quaternion_to_matrix
+from pipeline.geometry import quaternion_from_euler, quaternion_to_matrix
+from pipeline.geometry.camera import project_pixel_camera
 from pipeline.render import rasterize_exact
 
 FAMILIES = ("p3d", "cub")
@@ -124,50 +125,6 @@ def instance_rng(
     """The generator of one instance and random stream (shape 0, look 1, camera 2, ...)."""
     fam = FAMILIES.index(family)
     return np.random.default_rng([seed, fam, cat_index, subcategory, index, stream])
-
-
-def pixel_camera_to_ndc(s: torch.Tensor, t: torch.Tensor, height: int, width: int):
-    """Per-axis scale and offset that take ``(R v)_xy`` to normalised coordinates.
-
-    Args:
-        s: (N, 1) float, pixel-unit scale.
-        t: (N, 2) float, pixel-unit translation (tx, ty).
-        height: H.
-        width: W.
-
-    Returns:
-        scale (N, 2) ``(2 s / W, 2 s / H)`` and offset (N, 2)
-        ``(2 tx / W - 1, 2 ty / H - 1)``: ``xy_ndc = scale * (R v)_xy + offset``.
-    """
-    size = t.new_tensor([width, height])
-    return 2.0 * s / size, 2.0 * t / size - 1.0
-
-
-def project_pixel_camera(
-    verts: torch.Tensor,
-    s: torch.Tensor,
-    t: torch.Tensor,
-    q: torch.Tensor,
-    height: int,
-    width: int,
-) -> torch.Tensor:
-    """Project canonical vertices with a pixel-unit camera to normalised coordinates.
-
-    Args:
-        verts: (N, V, 3) float.
-        s: (N, 1) float, pixels per canonical unit.
-        t: (N, 2) float, continuous pixel coordinates of the origin.
-        q: (N, 4) float.
-        height: H of the source image.
-        width: W of the source image.
-
-    Returns:
-        (N, V, 3) float, ready for ``rasterize_exact(..., image_size=(H, W))``.
-    """
-    cam = project(verts, torch.ones_like(s), torch.zeros_like(t), q)  # (N, V, 3)
-    scale, offset = pixel_camera_to_ndc(s, t, height, width)
-    xy = cam[..., :2] * scale[:, None, :] + offset[:, None, :]
-    return torch.cat([xy, cam[..., 2:]], dim=-1)
 
 
 def groups(family: str, params: SynthParams) -> list[Group]:
@@ -741,72 +698,3 @@ def generate(
     if family not in FAMILIES:
         raise ValueError(f"family: expected one of {FAMILIES}, got {family!r}")
     return _generate(out_dir, family, params, progress)
-
-
-# ----------------------------------------------------------------------- contact sheet
-def contact_sheet(
-    collection_dir: str | Path | list,
-    out_png: str | Path,
-    per_category: int = 6,
-    cell: int = 96,
-) -> Path:
-    """A grid of sample instances, image and fine mask side by side, a row per category.
-
-    Args:
-        collection_dir: a source collection folder, or a list of them.
-        out_png: the PNG to write (parents are created).
-        per_category: instances shown per category (spread over sub-types).
-        cell: height of each thumbnail in pixels.
-
-    Returns:
-        ``out_png`` as a Path.
-    """
-    dirs = (
-        collection_dir
-        if isinstance(collection_dir, (list, tuple))
-        else [collection_dir]
-    )
-    picks: list[tuple[Path, dict]] = []
-    for d in map(Path, dirs):
-        table = pq.read_table(d / "manifest.parquet").to_pylist()
-        by_cat: dict[str, list[dict]] = {}
-        for r in table:
-            by_cat.setdefault(r["category"], []).append(r)
-        for cat in sorted(by_cat):
-            rs = by_cat[cat]
-            subs = sorted({r["subcategory"] for r in rs})
-            chosen: list[dict] = []
-            for k in range(min(per_category, len(rs))):
-                # sub-types spread evenly over the range, then the next free instance
-                want = subs[int(k * len(subs) / per_category) % len(subs)]
-                cand = [r for r in rs if r["subcategory"] == want and r not in chosen]
-                cand = cand or [r for r in rs if r not in chosen]
-                chosen.append(cand[0])
-            picks += [(d, r) for r in chosen]
-    rows: dict[str, list[tuple[Path, dict]]] = {}
-    for d, r in picks:
-        rows.setdefault(r["category"], []).append((d, r))
-    sample = picks[0][1]
-    cw = round(cell * sample["width"] / sample["height"])
-    label_w = 90
-    sheet = Image.new(
-        "RGB", (label_w + per_category * 2 * cw, len(rows) * cell), (255, 255, 255)
-    )
-    draw = ImageDraw.Draw(sheet)
-    for ri, (cat, items) in enumerate(rows.items()):
-        draw.text((4, ri * cell + cell // 2 - 6), cat, fill=(0, 0, 0))
-        for ci, (d, r) in enumerate(items):
-            img = Image.open(d / r["image"]).convert("RGB").resize((cw, cell))
-            m = (
-                Image.open(d / "masks" / "pointrend" / f"{r['id']}.png")
-                .convert("RGB")
-                .resize((cw, cell))
-            )
-            x = label_w + ci * 2 * cw
-            sheet.paste(img, (x, ri * cell))
-            sheet.paste(m, (x + cw, ri * cell))
-            draw.text((x + 2, ri * cell + 2), f"{r['subcategory']}", fill=(255, 255, 0))
-    out_png = Path(out_png)
-    out_png.parent.mkdir(parents=True, exist_ok=True)
-    sheet.save(out_png, format="PNG", compress_level=PNG_COMPRESS_LEVEL)
-    return out_png
