@@ -5,6 +5,12 @@ coordinates [-1, 1] (+x right, +y down), depth ``z = (R(q) v)[2]`` (camera looks
 along +z, smaller z is nearer). The centre of pixel (row i, column j) of an
 H x W image is ``x = (2j + 1)/W - 1``, ``y = (2i + 1)/H - 1``; continuous pixel
 coordinate ``u`` (0 at the left edge of column 0) maps to ``x = 2u/W - 1``.
+
+Source cameras (the manifests of the synthetic generator and the importers) are in
+pixel units, ``u = s (R v)_x + tx``, ``v = s (R v)_y + ty``;
+:func:`pixel_camera_to_ndc` is the one conversion to normalised coordinates, used
+for the whole source image (:func:`project_pixel_camera`, the generator) and for a
+square crop (:func:`crop_camera`, preprocessing).
 """
 
 from __future__ import annotations
@@ -80,7 +86,7 @@ def pixel_to_ndc(u: torch.Tensor, size: int) -> torch.Tensor:
 
     Args:
         u: (*) float pixel coordinates.
-        size: W for x, H for y.
+        size: W for x, H for y (a number, or a tensor that broadcasts with ``u``).
 
     Returns:
         (*) float.
@@ -101,47 +107,38 @@ def ndc_to_pixel(x: torch.Tensor, size: int) -> torch.Tensor:
     return (x + 1.0) * size / 2.0
 
 
-def crop_camera(s: torch.Tensor, t: torch.Tensor, box: torch.Tensor):
-    """Express a full-image camera in the frame of a square crop.
+def pixel_camera_to_ndc(
+    s: torch.Tensor,
+    t: torch.Tensor,
+    size: torch.Tensor,
+    origin: torch.Tensor | None = None,
+):
+    """Take a pixel-unit camera to the normalised coordinates of an image region.
 
-    Cameras of a source image are normalised by the source size per axis
-    (``x = 2u/W - 1``), so a non-square image has a different unit per axis;
-    this takes the full-image camera to be defined in pixel units with
-    ``u = s_px * (R v)_x + u_t``. Here ``s`` and ``t`` are pixel-unit values:
-    ``s_px`` (N, 1) and ``t_px`` (N, 2) in continuous pixel coordinates.
+    The one conversion of a camera from source pixels to [-1, 1]: a pixel-unit
+    camera puts ``(R v)_xy`` at the continuous pixel coordinates
+    ``u = s (R v)_xy + t``; the region of ``size`` pixels whose top-left corner is
+    ``origin`` maps to [-1, 1] with :func:`pixel_to_ndc`, so
+    ``xy_ndc = scale * (R v)_xy + offset`` with ``scale = 2 s / size`` and
+    ``offset = 2 (t - origin) / size - 1``. The synthetic generator renders its
+    source images with the whole image (``size = (W, H)``, per axis);
+    :func:`crop_camera` takes the square crop of preprocessing.
 
     Args:
-        s: (N, 1) float, scale in source pixels per canonical unit.
-        t: (N, 2) float, translation in source pixels (continuous coordinates).
-        box: (N, 4) float, crop box (x0, y0, x1, y1) in source pixels, square.
+        s: (N, 1) float, pixels per canonical unit.
+        t: (N, 2) float, continuous pixel coordinates (tx, ty) of the origin.
+        size: the region's size in pixels: (2,) or (N, 2) float ``(W, H)`` per
+            axis, or (N, 1) float, the side of a square region.
+        origin: (N, 2) float, the region's top-left corner (x0, y0) in pixels;
+            None for (0, 0), the whole image.
 
     Returns:
-        (s, t) normalised to the crop: the camera of the crop image in [-1, 1].
+        scale (N, 2) (or (N, 1) for a square region) and offset (N, 2).
     """
     check_shape(s, "N 1", "s")
-    check_shape(t, "N 2", "t")
-    check_shape(box, "N 4", "box")
-    side = (box[:, 2] - box[:, 0]).clamp_min(1e-6)[:, None]  # (N, 1)
-    s_crop = 2.0 * s / side
-    t_crop = 2.0 * (t - box[:, :2]) / side - 1.0
-    return s_crop, t_crop
-
-
-def pixel_camera_to_ndc(s: torch.Tensor, t: torch.Tensor, height: int, width: int):
-    """Per-axis scale and offset that take ``(R v)_xy`` to normalised coordinates.
-
-    Args:
-        s: (N, 1) float, pixel-unit scale.
-        t: (N, 2) float, pixel-unit translation (tx, ty).
-        height: H.
-        width: W.
-
-    Returns:
-        scale (N, 2) ``(2 s / W, 2 s / H)`` and offset (N, 2)
-        ``(2 tx / W - 1, 2 ty / H - 1)``: ``xy_ndc = scale * (R v)_xy + offset``.
-    """
-    size = t.new_tensor([width, height])
-    return 2.0 * s / size, 2.0 * t / size - 1.0
+    check_shape(t, f"{s.shape[0]} 2", "t")
+    u = t if origin is None else t - origin
+    return 2.0 * s / size, pixel_to_ndc(u, size)
 
 
 def project_pixel_camera(
@@ -166,6 +163,32 @@ def project_pixel_camera(
         (N, V, 3) float, ready for ``rasterize_exact(..., image_size=(H, W))``.
     """
     cam = project(verts, torch.ones_like(s), torch.zeros_like(t), q)  # (N, V, 3)
-    scale, offset = pixel_camera_to_ndc(s, t, height, width)
+    scale, offset = pixel_camera_to_ndc(s, t, t.new_tensor([width, height]))
     xy = cam[..., :2] * scale[:, None, :] + offset[:, None, :]
     return torch.cat([xy, cam[..., 2:]], dim=-1)
+
+
+def crop_camera(s: torch.Tensor, t: torch.Tensor, box: torch.Tensor):
+    """Express a full-image camera in the frame of a square crop.
+
+    Cameras of a source image are normalised by the source size per axis
+    (``x = 2u/W - 1``), so a non-square image has a different unit per axis;
+    this takes the full-image camera to be defined in pixel units with
+    ``u = s_px * (R v)_x + u_t``. Here ``s`` and ``t`` are pixel-unit values:
+    ``s_px`` (N, 1) and ``t_px`` (N, 2) in continuous pixel coordinates. The side
+    of the crop is its width (the box is square); the conversion is
+    :func:`pixel_camera_to_ndc`.
+
+    Args:
+        s: (N, 1) float, scale in source pixels per canonical unit.
+        t: (N, 2) float, translation in source pixels (continuous coordinates).
+        box: (N, 4) float, crop box (x0, y0, x1, y1) in source pixels, square.
+
+    Returns:
+        (s, t) normalised to the crop: the camera of the crop image in [-1, 1].
+    """
+    check_shape(s, "N 1", "s")
+    check_shape(t, "N 2", "t")
+    check_shape(box, "N 4", "box")
+    side = (box[:, 2] - box[:, 0]).clamp_min(1e-6)[:, None]  # (N, 1)
+    return pixel_camera_to_ndc(s, t, side, origin=box[:, :2])
