@@ -7,7 +7,7 @@ the 79 sub-types (and the bird collection with as many per type) at 48 x 64 and 
 192 x 256 (the default source size), side by side in one run, into a temporary
 folder, and prints images per second with torch's thread count. ``--full``
 also times the whole default (``cpu`` profile) dataset: 79 x 24 + 14 x 40 images.
-Timings include everything ``generate_*`` does (meshes, occupancy, rendering,
+Timings include everything ``generate_*`` does (meshes, rendering,
 coarse masks, PNG/npz/parquet writing).
 """
 

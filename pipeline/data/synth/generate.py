@@ -71,7 +71,7 @@ from pipeline.config import SynthParams
 from pipeline.data import schema
 from pipeline.data.masks import mask_bbox
 from pipeline.data.synth.birds import bird_colours, build_bird
-from pipeline.data.synth.parts import Shape, assemble, occupancy
+from pipeline.data.synth.parts import Shape, assemble
 from pipeline.data.synth.shapes import P3D_SUBTYPE_NAMES, build_p3d
 from pipeline.data.synth.texture import (
     Appearance,
@@ -585,12 +585,10 @@ def _generate_unpinned(
                     _png(
                         tmp / "masks" / "gt" / f"{iid}.png", fine.astype(np.uint8) * 255
                     )
-                occ = occupancy(list(shapes[k].parts))
                 write_npz(
                     tmp / "shapes" / f"{iid}.npz",
                     verts=shapes[k].verts.astype(np.float32),
                     faces=shapes[k].faces.astype(np.int64),
-                    occupancy=occ,
                 )
                 mrng = instance_rng(
                     params.seed, family, g.cat_index, g.subcategory, i, 4

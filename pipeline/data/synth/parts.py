@@ -1,9 +1,10 @@
-"""Mesh parts for the procedural shape families: primitives, assembly, occupancy.
+"""Mesh parts for the procedural shape families: primitives and assembly.
 
 Every shape of the synthetic benchmark is a list of closed (watertight) :class:`Part`
 meshes, each tagged with a colour ``slot`` ("body", "window", "wheel", ...). Parts
 are simply concatenated (no booleans): a point is inside the shape when it is inside
-any part, which is how :func:`occupancy` voxelises it.
+any part (the winding number of the concatenation is then >= 1, so the evaluation's
+``pipeline.metrics.voxel.voxelize_solid`` voxelises the union).
 
 Topology is a function of the *calls* only: a primitive's faces depend on its
 resolution arguments, never on the random proportions, so every instance of one
@@ -420,79 +421,3 @@ def assemble(parts: list[Part]) -> Shape:
         np.concatenate(slots),
         tuple(parts),
     )
-
-
-# ------------------------------------------------------------------------- occupancy
-def voxel_centers(res: int = 32) -> np.ndarray:
-    """Voxel centres of a ``res``^3 grid over [-0.5, 0.5]^3 along one axis: (res,)."""
-    return (np.arange(res) + 0.5) / res - 0.5
-
-
-def occupancy(parts: list[Part], res: int = 32) -> np.ndarray:
-    """Solid voxelisation: voxel (i, j, k) is on when its centre is inside any part.
-
-    Vectorised ray parity per part: a ray along +z through every (x_i, y_j) column
-    centre; the crossings of each closed part are sorted into the z cells and a
-    cumulative parity gives the inside intervals. Parts are tested separately and
-    OR-ed, so overlapping parts (plain concatenation) are handled. The ray is moved
-    by a tiny offset in y only, off vertices and edges, keeping the test exactly
-    mirror-symmetric in x.
-
-    Args:
-        parts: closed meshes in the canonical frame.
-        res: grid size.
-
-    Returns:
-        (res, res, res) bool, indexed ``[ix, iy, iz]`` (x, y, z order).
-    """
-    c = voxel_centers(res)
-    cy = c + 1.234567e-7
-    if not parts:
-        return np.zeros((res, res, res), dtype=bool)
-    tri = np.concatenate([p.verts[p.faces] for p in parts])  # (F, 3, 3)
-    part_of = np.repeat(np.arange(len(parts)), [len(p.faces) for p in parts])  # (F,)
-    x, y, z = tri[..., 0], tri[..., 1], tri[..., 2]
-    # candidate columns of every triangle: centres inside its xy bounding box
-    eps = 1e-6
-    ix0 = np.clip(np.ceil((x.min(1) + 0.5) * res - 0.5 - eps), 0, res).astype(np.int64)
-    ix1 = np.clip(np.floor((x.max(1) + 0.5) * res - 0.5 + eps), -1, res - 1).astype(
-        np.int64
-    )
-    iy0 = np.clip(np.ceil((y.min(1) + 0.5) * res - 0.5 - eps), 0, res).astype(np.int64)
-    iy1 = np.clip(np.floor((y.max(1) + 0.5) * res - 0.5 + eps), -1, res - 1).astype(
-        np.int64
-    )
-    nx = np.maximum(ix1 - ix0 + 1, 0)
-    cnt = nx * np.maximum(iy1 - iy0 + 1, 0)
-    total = int(cnt.sum())
-    if total == 0:
-        return np.zeros((res, res, res), dtype=bool)
-    tid = np.repeat(np.arange(len(tri)), cnt)  # (P,) one row per (triangle, column)
-    k = np.arange(total) - np.repeat(np.cumsum(cnt) - cnt, cnt)
-    nxt = np.maximum(nx[tid], 1)
-    cx_i = ix0[tid] + k % nxt
-    cy_i = iy0[tid] + k // nxt
-    x0, y0 = x[tid, 0], y[tid, 0]
-    e1x, e1y = x[tid, 1] - x0, y[tid, 1] - y0
-    e2x, e2y = x[tid, 2] - x0, y[tid, 2] - y0
-    det = e1x * e2y - e2x * e1y
-    good = np.abs(det) > 1e-14
-    det = np.where(good, det, 1.0)
-    qx, qy = c[cx_i] - x0, cy[cy_i] - y0
-    b1 = (qx * e2y - e2x * qy) / det
-    b2 = (e1x * qy - qx * e1y) / det
-    hit = good & (b1 >= 0) & (b2 >= 0) & (b1 + b2 <= 1)
-    b1, b2, tid, cx_i, cy_i = b1[hit], b2[hit], tid[hit], cx_i[hit], cy_i[hit]
-    zh = z[tid, 0] + b1 * (z[tid, 1] - z[tid, 0]) + b2 * (z[tid, 2] - z[tid, 0])
-    # toggle at the first z cell whose centre is beyond the crossing; parity per part
-    iz = np.searchsorted(c, zh, side="right")
-    # only the (part, column) rays that cross something: toggles, parity, OR per column
-    col = cx_i * res + cy_i
-    ray, inv = np.unique(part_of[tid] * (res * res) + col, return_inverse=True)
-    toggles = np.bincount(inv * (res + 1) + iz, minlength=len(ray) * (res + 1))
-    inside = (
-        np.cumsum(toggles.reshape(len(ray), res + 1), axis=1)[:, :res] & 1
-    )  # (R, res)
-    per_col = np.zeros((res * res, res), dtype=np.int64)
-    np.add.at(per_col, ray % (res * res), inside)
-    return (per_col > 0).reshape(res, res, res)

@@ -62,7 +62,7 @@ def _mask(d: Path, source: str, iid: str) -> np.ndarray:
 
 def _load_shape(d: Path, sid: str):
     z = np.load(d / "shapes" / f"{sid}.npz")
-    return z["verts"], z["faces"], z["occupancy"]
+    return z["verts"], z["faces"]
 
 
 def _iou(a: np.ndarray, b: np.ndarray) -> float:
@@ -101,9 +101,10 @@ def test_format_and_every_category_and_subtype_appears(collections):
 def test_shape_files(collections):
     d = collections["p3d"]
     for r in _manifest(d)[:12]:
-        v, f, occ = _load_shape(d, r["shape_id"])
+        z = np.load(d / "shapes" / f"{r['shape_id']}.npz")
+        assert sorted(z.files) == ["faces", "verts"]  # evaluation voxelises these
+        v, f = z["verts"], z["faces"]
         assert v.dtype == np.float32 and v.shape[1] == 3 and f.dtype == np.int64
-        assert occ.shape == (32, 32, 32) and occ.dtype == bool and occ.any()
         assert np.abs(v).max() <= 0.5
 
 
@@ -130,7 +131,7 @@ def test_deterministic_bytes(collections, tmp_path):
 def test_fine_mask_is_rasterize_exact_alpha_and_bbox_is_tight(collections):
     for fam, d in collections.items():
         for r in _manifest(d)[::5]:
-            v, f, _ = _load_shape(d, r["shape_id"])
+            v, f = _load_shape(d, r["shape_id"])
             vp = project_pixel_camera(
                 torch.as_tensor(v, dtype=torch.float64)[None],
                 torch.tensor([[r["cam_s"]]], dtype=torch.float64),
@@ -162,7 +163,7 @@ def test_manifest_camera_reprojects_gt_mesh_onto_mask(collections):
     for d in collections.values():
         rows = _manifest(d)
         for r in rows:
-            v, f, _ = _load_shape(d, r["shape_id"])
+            v, f = _load_shape(d, r["shape_id"])
             q = torch.tensor([[r["cam_qw"], r["cam_qx"], r["cam_qy"], r["cam_qz"]]])
             px = project(
                 torch.as_tensor(v)[None],

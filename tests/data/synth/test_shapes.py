@@ -1,7 +1,8 @@
-"""Procedural mesh families: primitives, occupancy, symmetry, normalisation, topology."""
+"""Procedural mesh families: primitives, symmetry, normalisation, topology."""
 
 import numpy as np
 import pytest
+import torch
 import trimesh
 
 from pipeline.config import SynthParams
@@ -9,61 +10,33 @@ from pipeline.data import schema
 from pipeline.data.synth import build_shape, groups, instance_rng
 from pipeline.data.synth.birds import build_bird
 from pipeline.data.synth.parts import (
-    box,
+    assemble,
     cylinder,
     ellipsoid,
     lathe,
     loft,
-    occupancy,
     rot_x,
-    rot_y,
     torus,
-    voxel_centers,
 )
 from pipeline.data.synth.shapes import P3D_SUBTYPE_NAMES, build_p3d
+from pipeline.metrics.voxel import voxel_centers, voxelize_solid
 
 
-def _grid_points(res=32):
-    c = voxel_centers(res)
-    X, Y, Z = np.meshgrid(c, c, c, indexing="ij")
-    return np.stack([X, Y, Z], -1).reshape(-1, 3)
-
-
-def test_occupancy_of_axis_aligned_box_known_answer():
-    part = box((0.0, 0.0, 0.0), (0.6, 0.4, 0.2), "a")
-    occ = occupancy([part])
-    c = voxel_centers(32)
-    # centres strictly inside |x| < 0.3, |y| < 0.2, |z| < 0.1 (none lie on the faces)
-    nx, ny, nz = (int((np.abs(c) < h).sum()) for h in (0.3, 0.2, 0.1))
-    assert (nx, ny, nz) == (20, 12, 6)  # (k + 0.5) / 32 < h for k < 9.1, 5.9, 2.7
-    assert occ.shape == (32, 32, 32) and occ.dtype == bool
-    assert occ.sum() == nx * ny * nz
-    ix = np.flatnonzero(occ.any((1, 2)))
-    assert c[ix].min() > -0.3 and c[ix].max() < 0.3
-
-
-def test_occupancy_of_rotated_box_matches_analytic_inside():
-    R = rot_y(0.5) @ rot_x(0.3)
-    centre = np.array([0.05, -0.02, 0.03])
-    size = np.array([0.5, 0.3, 0.4])
-    occ = occupancy([box(centre, size, "a", R=R)])
-    local = (_grid_points() - centre) @ R  # R^T (p - c)
-    inside = (np.abs(local) < size / 2).all(1).reshape(32, 32, 32)
-    assert (occ != inside).sum() == 0
-
-
-def test_occupancy_matches_trimesh_contains_and_unions_parts():
+def test_evaluation_voxeliser_sees_the_union_of_overlapping_parts():
+    """Shapes are concatenated, overlapping parts: their voxels are the union."""
     parts = [
         ellipsoid((0.1, 0.0, 0.0), (0.3, 0.2, 0.25), "a", R=rot_x(0.4)),
         torus((0.0, 0.1, 0.1), 0.25, 0.07, "b", "x"),
         cylinder((-0.3, -0.1, 0.0), (0.3, 0.2, 0.1), 0.1, "c"),
         lathe([0.0, 0.1, 0.2, 0.05, 0.0], [-0.4, -0.4, -0.1, 0.2, 0.3], "d"),
     ]
-    pts = _grid_points(16)
+    pts = voxel_centers(16).reshape(-1, 3).numpy()  # (16^3, 3), [ix, iy, iz] order
     ref = np.zeros(len(pts), dtype=bool)
     for p in parts:
         ref |= trimesh.Trimesh(p.verts, p.faces).contains(pts)
-    assert (occupancy(parts, res=16) != ref.reshape(16, 16, 16)).sum() == 0
+    shape = assemble(parts)
+    occ = voxelize_solid(torch.as_tensor(shape.verts), torch.as_tensor(shape.faces), 16)
+    assert (occ.numpy() != ref.reshape(16, 16, 16)).sum() == 0
 
 
 def test_primitives_are_closed_and_outward():
@@ -114,7 +87,9 @@ def test_shapes_are_normalised_symmetric_and_topology_fixed_per_subtype():
             lo, hi = a.verts.min(0), a.verts.max(0)
             assert abs((hi - lo).max() - 0.9) < 1e-5, g
             assert np.abs(lo + hi).max() < 1e-5, g  # bbox centred
-            occ = occupancy(list(a.parts))
+            # the evaluation's voxeliser (winding number: the union of the parts)
+            occ = voxelize_solid(torch.as_tensor(a.verts), torch.as_tensor(a.faces))
+            occ = occ.numpy()
             assert occ.sum() > 0
             # left-right symmetric: mirror x (axis 0 of the grid) and compare
             assert (occ != occ[::-1]).sum() == 0, f"{g.category}/{g.subtype_name}"
