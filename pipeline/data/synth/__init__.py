@@ -5,7 +5,7 @@ Pascal3D+ categories, one module per family), ``birds`` (the CUB-like bird famil
 ``parts`` (mesh primitives and assembly) and ``texture`` (appearance, backgrounds).
 """
 
-from pipeline.data.synth.generate import (
+from pipeline.data.synth.generator import (
     FAMILIES,
     Group,
     build_shape,

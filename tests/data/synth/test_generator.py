@@ -21,7 +21,7 @@ from pipeline.data.synth import (
     generate_p3d,
     groups,
 )
-from pipeline.data.synth.generate import coarse_mask, tight_bbox
+from pipeline.data.synth.generator import coarse_mask, tight_bbox
 from pipeline.figures import contact_sheet
 from pipeline.geometry import (
     flip_camera,
@@ -270,7 +270,7 @@ def test_generate_rejects_unknown_family(tmp_path):
 
 def test_failed_generation_keeps_old_output_and_no_tmp(tmp_path, monkeypatch):
     # the package's ``generate`` is the function; the module comes from importlib
-    generate_module = importlib.import_module("pipeline.data.synth.generate")
+    generate_module = importlib.import_module("pipeline.data.synth.generator")
     out = tmp_path / "cub"
     out.mkdir()
     (out / "old.txt").write_text("old")
