@@ -14,11 +14,11 @@ from pathlib import Path
 from typing import Sequence
 
 import numpy as np
-import torch
 from PIL import Image, ImageDraw
 
 from pipeline.atomic import atomic_file
 from pipeline.evaluate import render_turntable
+from pipeline.meshio import read_obj
 
 BORDER = 2
 
@@ -105,17 +105,6 @@ def weights_figure(arrays: dict, out: Path, title: str) -> None:
     with atomic_file(out) as tmp:
         fig.savefig(tmp)
     plt.close(fig)
-
-
-def read_obj(path: Path) -> tuple[torch.Tensor, torch.Tensor]:
-    """Vertices and faces of a triangle OBJ (as written by pipeline.train.write_obj)."""
-    v, f = [], []
-    for line in path.read_text().splitlines():
-        if line.startswith("v "):
-            v.append([float(x) for x in line.split()[1:4]])
-        elif line.startswith("f "):
-            f.append([int(x.split("/")[0]) - 1 for x in line.split()[1:4]])
-    return torch.tensor(v, dtype=torch.float32), torch.tensor(f, dtype=torch.long)
 
 
 def evolution_figure(model_dir: Path, out: Path, max_epochs: int = 6) -> bool:

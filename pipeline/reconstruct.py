@@ -59,6 +59,7 @@ from PIL import Image, ImageOps, UnidentifiedImageError
 from pipeline.atomic import atomic_dir
 from pipeline.evaluate import render_turntable
 from pipeline.geometry import hamilton_product, quaternion_to_euler
+from pipeline.meshio import write_obj
 from pipeline.model import MCMR
 
 IMAGE_SUFFIXES = {
@@ -508,16 +509,11 @@ def export_texture(texture: torch.Tensor) -> Image.Image:
     return Image.fromarray((a * 255 + 0.5).astype(np.uint8), mode="RGB")
 
 
-def _obj_text(verts: np.ndarray, uv: np.ndarray, faces: np.ndarray) -> str:
-    lines = [
-        "# MCMR reconstruction (y up; vt: v = 0 at the bottom of texture.png)",
-        "mtllib mesh.mtl",
-        "usemtl material0",
-    ]
-    lines += [f"v {x:.6f} {y:.6f} {z:.6f}" for x, y, z in verts.tolist()]
-    lines += [f"vt {a:.6f} {b:.6f}" for a, b in uv.tolist()]
-    lines += [f"f {a}/{a} {b}/{b} {c}/{c}" for a, b, c in (faces + 1).tolist()]
-    return "\n".join(lines) + "\n"
+_OBJ_HEADER = (
+    "# MCMR reconstruction (y up; vt: v = 0 at the bottom of texture.png)",
+    "mtllib mesh.mtl",
+    "usemtl material0",
+)
 
 
 _MTL = """# MCMR reconstruction
@@ -574,7 +570,7 @@ def export(
         visual = trimesh.visual.TextureVisuals(uv=uv_np, material=material)
         mesh = trimesh.Trimesh(v_np, f_np, visual=visual, process=False)
         (tmp / "mesh.glb").write_bytes(mesh.export(file_type="glb"))
-        (tmp / "mesh.obj").write_text(_obj_text(v_np, uv_np, f_np))
+        write_obj(tmp / "mesh.obj", v_np, f_np, uv_np, header=_OBJ_HEADER)
         (tmp / "mesh.mtl").write_text(_MTL)
         (tmp / "pose.json").write_text(json.dumps(rec.pose(), indent=2))
         (tmp / "meanshape_weights.json").write_text(

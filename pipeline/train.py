@@ -56,6 +56,7 @@ from pipeline.checkpoint import (
 from pipeline.config import LossParams, LossWeights, ModelParams, Setting, TrainParams
 from pipeline.geometry.camera import project
 from pipeline.losses import MCMRCriterion, NonFiniteLossError, check_finite
+from pipeline.meshio import write_obj
 from pipeline.metrics.classification import classification_accuracy
 from pipeline.metrics.image import mask_iou
 from pipeline.model.mcmr import MCMR, MCMRConfig
@@ -70,7 +71,6 @@ __all__ = [
     "TrainResult",
     "build_optimizer",
     "fit",
-    "write_obj",
 ]
 
 
@@ -129,23 +129,6 @@ def _write_history(out_dir: Path, history: list[dict[str, Any]]) -> None:
         w = csv.DictWriter(fh, fieldnames=keys)
         w.writeheader()
         w.writerows(history)
-
-
-def write_obj(path: Path, verts: torch.Tensor, faces: torch.Tensor) -> Path:
-    """Write a triangle mesh as Wavefront OBJ.
-
-    Args:
-        path: destination.
-        verts: (V, 3) float.
-        faces: (F, 3) long, 0-based.
-
-    Returns:
-        ``path``.
-    """
-    lines = [f"v {x:.6f} {y:.6f} {z:.6f}" for x, y, z in verts.detach().cpu().tolist()]
-    lines += [f"f {a + 1} {b + 1} {c + 1}" for a, b, c in faces.cpu().tolist()]
-    path.write_text("\n".join(lines) + "\n")
-    return path
 
 
 def _to_device(batch: Mapping[str, Any], device: torch.device) -> dict[str, Any]:
