@@ -204,11 +204,25 @@ def build_model(blob: dict[str, Any], device: Any = "cpu") -> MCMR:
     """
     cfg = dict(blob["model_config"])
     cfg["imagenet_weights"] = None  # the state dict below overwrites the trunk anyway
-    model = MCMR(MCMRConfig(**cfg))
+    model = restore_weights(MCMR(MCMRConfig(**cfg)), blob)
+    return model.to(device).eval()
+
+
+def restore_weights(model: MCMR, blob: dict[str, Any]) -> MCMR:
+    """Load a checkpoint's weights into ``model``, replaying its subdivisions first.
+
+    Args:
+        model: an :class:`MCMR` of the checkpoint's configuration, at a level not
+            above the stored one (changed in place).
+        blob: from :func:`load_checkpoint`.
+
+    Returns:
+        ``model``, at level ``blob["level"]`` with the stored state dict (strict).
+    """
     while model.level < blob["level"]:
         model.subdivide_()
     model.load_state_dict(blob["model"], strict=True)
-    return model.to(device).eval()
+    return model
 
 
 def load_model(
