@@ -34,11 +34,11 @@ import json
 import os
 import random
 import time
-from collections.abc import Callable, Mapping
-from contextlib import nullcontext
+from collections.abc import Callable, Iterator, Mapping
+from contextlib import contextmanager, nullcontext
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 import torch
@@ -49,6 +49,7 @@ from tqdm import tqdm
 from pipeline.atomic import atomic_file, atomic_write_text
 from pipeline.checkpoint import (
     load_checkpoint,
+    restore_weights,
     rng_state,
     save_checkpoint,
     set_rng_state,
@@ -60,6 +61,7 @@ from pipeline.meshio import write_obj
 from pipeline.metrics.classification import classification_accuracy
 from pipeline.metrics.image import mask_iou
 from pipeline.model.mcmr import MCMR, MCMRConfig
+from pipeline.render import SoftRasterizer
 
 CHECKPOINT_NAME = "checkpoint.pt"
 HISTORY_JSON = "history.json"
@@ -97,6 +99,89 @@ class TrainResult:
     level: int
     resumed_from: int = 0
     artifacts: list[Path] = field(default_factory=list)
+
+
+@dataclass(frozen=True)
+class _RunContext:
+    """Where one :func:`fit` call runs and reports; fixed for the whole call.
+
+    Attributes:
+        world: number of ranks (1 without torchrun).
+        rank: this process's rank; rank 0 logs and writes files.
+        device: this rank's device.
+        out_dir: checkpoint, history and artifacts folder.
+        log_metrics: ``log_metrics(metrics, epoch)``, or None.
+        log_artifact: ``log_artifact(file)``, or None.
+        progress: show a tqdm bar on rank 0.
+    """
+
+    world: int
+    rank: int
+    device: torch.device
+    out_dir: Path
+    log_metrics: Callable[[dict, int], None] | None
+    log_artifact: Callable[[Path], None] | None
+    progress: bool
+
+    @property
+    def is_main(self) -> bool:
+        return self.rank == 0
+
+    @property
+    def checkpoint(self) -> Path:
+        return self.out_dir / CHECKPOINT_NAME
+
+
+@dataclass(frozen=True)
+class _Schedule:
+    """The mesh schedule of a setting: start and end level, and when to subdivide.
+
+    Attributes:
+        start_level: icosphere level of epoch 0.
+        end_level: level after the subdivision (= ``start_level``: never subdivide).
+        subdivide_epoch: 0-based epoch at whose start the mesh is subdivided, or None.
+    """
+
+    start_level: int
+    end_level: int
+    subdivide_epoch: int | None
+
+    @classmethod
+    def of(cls, setting: Setting, tp: TrainParams) -> _Schedule:
+        start, end = int(setting.subdivision[0]), int(setting.subdivision[-1])
+        at = round(tp.subdivide_at * tp.epochs) if end > start else None
+        return cls(start, end, at)
+
+    def subdivides(self, epoch: int, level: int) -> bool:
+        """Whether epoch ``epoch`` starts by subdividing a mesh of level ``level``."""
+        at = self.subdivide_epoch
+        return at is not None and epoch >= at and level < self.end_level
+
+
+@dataclass(frozen=True)
+class _Data:
+    """The training data of one :func:`fit` call.
+
+    Attributes:
+        train: the training set (``set_epoch`` called when present).
+        val: the validation set, or None.
+        per_rank: each rank's batch size.
+        generator: the DataLoader generator (reseeded every epoch, checkpointed).
+    """
+
+    train: Dataset
+    val: Dataset | None
+    per_rank: int
+    generator: torch.Generator
+
+
+class _Start(NamedTuple):
+    """Where the epoch loop starts: a fresh run or a resumed checkpoint."""
+
+    optimizer: torch.optim.Adam
+    epoch: int  # completed epochs
+    step: int  # optimizer steps so far
+    history: list[dict[str, Any]]
 
 
 # ---------------------------------------------------------------------- helpers
@@ -145,14 +230,14 @@ def _dist_info() -> tuple[int, int, int]:
     return world, rank, local
 
 
-class _Run:
-    """Mutable state of one fit() call (kept out of the function body for clarity)."""
-
-    def __init__(self, **kw: Any) -> None:
-        self.__dict__.update(kw)
+def _due(done: int, every: int, epochs: int) -> bool:
+    """Whether ``done`` completed epochs call for an ``every``-epoch event (0: never)."""
+    return every > 0 and (done % every == 0 or done == epochs)
 
 
-def build_optimizer(model: MCMR, lr: float, meanshape_lr_scale: float = 1.0) -> torch.optim.Adam:
+def build_optimizer(
+    model: MCMR, lr: float, meanshape_lr_scale: float = 1.0
+) -> torch.optim.Adam:
     """Adam (0.9, 0.999), no weight decay, over the trainable parameters (official).
 
     Adam moves every parameter by about its LR per step, whatever the gradient's size, so
@@ -170,17 +255,20 @@ def build_optimizer(model: MCMR, lr: float, meanshape_lr_scale: float = 1.0) -> 
     """
     shapes = model.meanshapes
     others = [p for p in model.parameters() if p.requires_grad and p is not shapes]
-    groups = [{"params": others, "lr": lr}, {"params": [shapes], "lr": lr * meanshape_lr_scale}]
+    groups = [
+        {"params": others, "lr": lr},
+        {"params": [shapes], "lr": lr * meanshape_lr_scale},
+    ]
     # fused: one kernel for all parameters (CPU and CUDA), ~4x faster than the loop
     return torch.optim.Adam(groups, lr=lr, betas=(0.9, 0.999), fused=True)
 
 
-def _wrap(model: MCMR, run: _Run) -> torch.nn.Module:
-    if run.world <= 1:
+def _wrap(model: MCMR, world: int, device: torch.device) -> torch.nn.Module:
+    if world <= 1:
         return model
     from torch.nn.parallel import DistributedDataParallel as DDP
 
-    ids = [run.device.index] if run.device.type == "cuda" else None
+    ids = [device.index] if device.type == "cuda" else None
     return DDP(model, device_ids=ids)  # buffers broadcast from rank 0 each forward
 
 
@@ -234,285 +322,376 @@ def fit(
         NonFiniteLossError: a loss term became NaN/inf (the last checkpoint is kept).
         ValueError: bad sizes, or a checkpoint of another model configuration.
     """
-    out_dir = Path(out_dir)
+    ctx = _run_context(device, Path(out_dir), log_metrics, log_artifact, progress)
+    tp = train_params
+    with _process_group(ctx), _deterministic(tp.deterministic):
+        if ctx.is_main:
+            ctx.out_dir.mkdir(parents=True, exist_ok=True)
+        schedule = _Schedule.of(setting, tp)
+        per_rank = _per_rank_batch(tp.batch_size, len(train_ds), ctx.world)
+        _seed_all(tp.seed)  # model initialisation
+        cfg = _model_config(
+            setting, model_params, image_size, schedule.start_level, model_overrides
+        )
+        model = _build_model(cfg, ctx)
+        criterion = MCMRCriterion(image_size, loss_weights, loss_params.vgg_weights)
+        criterion.to(ctx.device)
+        generator = torch.Generator()
+        generator.manual_seed(tp.seed)
+        start = _start(model, tp, generator, ctx, resume)
+        data = _Data(train_ds, val_ds, per_rank, generator)
+        flip = loss_params.flip_predictions
+        return _train(
+            model, criterion, start, data, schedule, tp, flip, params_dict, ctx
+        )
+
+
+# ---------------------------------------------------------------------- setup
+
+
+def _run_context(
+    device: str | torch.device,
+    out_dir: Path,
+    log_metrics: Callable[[dict, int], None] | None,
+    log_artifact: Callable[[Path], None] | None,
+    progress: bool,
+) -> _RunContext:
+    """This rank's context; pins ``cuda:LOCAL_RANK`` under torchrun."""
     world, rank, local_rank = _dist_info()
     device = torch.device(device)
     if device.type == "cuda":
         device = torch.device("cuda", local_rank if world > 1 else (device.index or 0))
         torch.cuda.set_device(device)
-    own_group = False
-    if world > 1 and not dist.is_initialized():
-        dist.init_process_group("nccl" if device.type == "cuda" else "gloo")
-        own_group = True
-    prev_det = torch.are_deterministic_algorithms_enabled()
-    prev_warn = torch.is_deterministic_algorithms_warn_only_enabled()
-    prev_cudnn = (torch.backends.cudnn.deterministic, torch.backends.cudnn.benchmark)
-    if train_params.deterministic:
-        os.environ.setdefault("CUBLAS_WORKSPACE_CONFIG", ":4096:8")
-        torch.use_deterministic_algorithms(True, warn_only=True)
-        torch.backends.cudnn.deterministic, torch.backends.cudnn.benchmark = True, False
+    return _RunContext(
+        world, rank, device, out_dir, log_metrics, log_artifact, progress
+    )
+
+
+@contextmanager
+def _process_group(ctx: _RunContext) -> Iterator[None]:
+    """Join the torchrun process group unless the caller did (then it stays theirs)."""
+    own_group = ctx.world > 1 and not dist.is_initialized()
+    if own_group:
+        dist.init_process_group("nccl" if ctx.device.type == "cuda" else "gloo")
     try:
-        return _fit(
-            _Run(
-                train_ds=train_ds,
-                val_ds=val_ds,
-                setting=setting,
-                model_params=model_params,
-                loss_weights=loss_weights,
-                loss_params=loss_params,
-                tp=train_params,
-                image_size=image_size,
-                out_dir=out_dir,
-                log_metrics=log_metrics,
-                log_artifact=log_artifact,
-                resume=resume,
-                device=device,
-                params_dict=params_dict,
-                model_overrides=dict(model_overrides or {}),
-                progress=progress,
-                world=world,
-                rank=rank,
-            )
-        )
+        yield
     finally:
-        torch.use_deterministic_algorithms(prev_det, warn_only=prev_warn)
-        torch.backends.cudnn.deterministic, torch.backends.cudnn.benchmark = prev_cudnn
         if own_group:
             dist.destroy_process_group()
 
 
-def _fit(run: _Run) -> TrainResult:
-    tp: TrainParams = run.tp
-    setting: Setting = run.setting
-    is_main = run.rank == 0
-    if is_main:
-        run.out_dir.mkdir(parents=True, exist_ok=True)
-    start_level, end_level = int(setting.subdivision[0]), int(setting.subdivision[-1])
-    subdivide_epoch = (
-        round(tp.subdivide_at * tp.epochs) if end_level > start_level else None
-    )
+@contextmanager
+def _deterministic(enabled: bool) -> Iterator[None]:
+    """Deterministic kernels when ``enabled``; the previous flags come back after."""
+    prev_det = torch.are_deterministic_algorithms_enabled()
+    prev_warn = torch.is_deterministic_algorithms_warn_only_enabled()
+    prev_cudnn = (torch.backends.cudnn.deterministic, torch.backends.cudnn.benchmark)
+    if enabled:
+        os.environ.setdefault("CUBLAS_WORKSPACE_CONFIG", ":4096:8")
+        torch.use_deterministic_algorithms(True, warn_only=True)
+        torch.backends.cudnn.deterministic, torch.backends.cudnn.benchmark = True, False
+    try:
+        yield
+    finally:
+        torch.use_deterministic_algorithms(prev_det, warn_only=prev_warn)
+        torch.backends.cudnn.deterministic, torch.backends.cudnn.benchmark = prev_cudnn
 
-    if tp.batch_size % run.world:
+
+def _per_rank_batch(batch_size: int, n_train: int, world: int) -> int:
+    """Each rank's batch: the global ``batch_size`` split evenly, at least 2."""
+    if batch_size % world:
         raise ValueError(
-            f"train.batch_size {tp.batch_size} not divisible by {run.world} ranks"
+            f"train.batch_size {batch_size} not divisible by {world} ranks"
         )
-    per_rank = min(tp.batch_size // run.world, len(run.train_ds) // run.world)
+    per_rank = min(batch_size // world, n_train // world)
     if per_rank < 2:
         raise ValueError(
             f"need at least 2 training samples per rank and batch (BatchNorm); "
-            f"got {len(run.train_ds)} samples, batch {tp.batch_size}, {run.world} ranks"
+            f"got {n_train} samples, batch {batch_size}, {world} ranks"
         )
+    return per_rank
 
-    _seed_all(tp.seed)  # model initialisation
-    overrides = dict(run.model_overrides)
+
+def _model_config(
+    setting: Setting,
+    model_params: ModelParams,
+    image_size: int,
+    level: int,
+    overrides: Mapping[str, Any] | None,
+) -> MCMRConfig:
+    """The setting's model at icosphere ``level``; no ImageNet trunk unless pretrained."""
+    overrides = dict(overrides or {})
     if not setting.pretrained:
         overrides["imagenet_weights"] = None
-    cfg = MCMRConfig.from_params(
-        run.model_params,
-        setting.meanshapes,
-        run.image_size,
-        ico_level=start_level,
-        **overrides,
+    return MCMRConfig.from_params(
+        model_params, setting.meanshapes, image_size, ico_level=level, **overrides
     )
+
+
+def _build_model(cfg: MCMRConfig, ctx: _RunContext) -> MCMR:
+    """The untrained model on ``ctx.device`` (SyncBatchNorm for CUDA DDP)."""
     model = MCMR(cfg)
-    if run.world > 1 and run.device.type == "cuda":
+    if ctx.world > 1 and ctx.device.type == "cuda":
         model = torch.nn.SyncBatchNorm.convert_sync_batchnorm(model)
-    model.to(run.device)
-    criterion = MCMRCriterion(
-        run.image_size, run.loss_weights, run.loss_params.vgg_weights
-    )
-    criterion.to(run.device)
-    generator = torch.Generator()
-    generator.manual_seed(tp.seed)
+    model.to(ctx.device)
+    return model
 
-    ckpt_path = run.out_dir / CHECKPOINT_NAME
-    start_epoch, step, history = 0, 0, []
-    optimizer = None
-    if run.resume and ckpt_path.is_file():
-        blob = load_checkpoint(ckpt_path, map_location="cpu")
-        if blob["model_config"] != cfg.to_dict():
-            raise ValueError(
-                f"{ckpt_path} was written for model config {blob['model_config']}, not "
-                f"{cfg.to_dict()}; pass resume=False or use another out_dir"
-            )
-        while model.level < blob["level"]:
-            model.subdivide_()
-        model.load_state_dict(blob["model"], strict=True)
-        model.to(run.device)
-        lr = tp.lr if model.level == start_level else tp.lr_after_subdivision
-        optimizer = build_optimizer(model, lr, tp.meanshape_lr_scale)
-        optimizer.load_state_dict(blob["optimizer"])
-        set_rng_state(blob["rng"], generator)
-        start_epoch, step, history = (
-            int(blob["epoch"]),
-            int(blob["step"]),
-            list(blob["history"]),
-        )
-    resumed_from = start_epoch
-    if optimizer is None:
-        optimizer = build_optimizer(model, tp.lr, tp.meanshape_lr_scale)
-    net = _wrap(model, run)
 
-    sampler = None
-    if run.world > 1:
-        sampler = DistributedSampler(
-            run.train_ds,
-            num_replicas=run.world,
-            rank=run.rank,
-            shuffle=True,
-            seed=tp.seed,
-            drop_last=True,
+def _start(
+    model: MCMR,
+    tp: TrainParams,
+    generator: torch.Generator,
+    ctx: _RunContext,
+    resume: bool,
+) -> _Start:
+    """A fresh optimizer or, with ``resume`` and a checkpoint, the saved run.
+
+    Resuming loads the weights (subdivisions replayed), the optimizer, every RNG
+    state (``generator`` included) and the history into ``model`` and ``generator``.
+    """
+    path = ctx.checkpoint
+    if not (resume and path.is_file()):
+        return _Start(build_optimizer(model, tp.lr, tp.meanshape_lr_scale), 0, 0, [])
+    blob = load_checkpoint(path, map_location="cpu")
+    cfg = model.config.to_dict()
+    if blob["model_config"] != cfg:
+        raise ValueError(
+            f"{path} was written for model config {blob['model_config']}, not "
+            f"{cfg}; pass resume=False or use another out_dir"
         )
-    use_amp = bool(tp.amp_bf16) and run.device.type == "cuda"
+    restore_weights(model, blob)
+    model.to(ctx.device)
+    subdivided = model.level > model.config.ico_level
+    lr = tp.lr_after_subdivision if subdivided else tp.lr
+    optimizer = build_optimizer(model, lr, tp.meanshape_lr_scale)
+    optimizer.load_state_dict(blob["optimizer"])
+    set_rng_state(blob["rng"], generator)
+    history = list(blob["history"])
+    return _Start(optimizer, int(blob["epoch"]), int(blob["step"]), history)
+
+
+# ----------------------------------------------------------------- epoch loop
+
+
+def _train(
+    model: MCMR,
+    criterion: MCMRCriterion,
+    start: _Start,
+    data: _Data,
+    schedule: _Schedule,
+    tp: TrainParams,
+    flip: bool,
+    params_dict: dict[str, Any] | None,
+    ctx: _RunContext,
+) -> TrainResult:
+    """The epochs from ``start.epoch`` to ``tp.epochs``: train, validate, save.
+
+    ``flip`` is ``loss.flip_predictions`` (the symmetry trick); ``params_dict`` goes
+    into every checkpoint.
+    """
+    optimizer, step, history = start.optimizer, start.step, start.history
+    net = _wrap(model, ctx.world, ctx.device)
     artifacts: list[Path] = []
-
-    for epoch in range(start_epoch, tp.epochs):
-        if (
-            subdivide_epoch is not None
-            and epoch >= subdivide_epoch
-            and model.level < end_level
-        ):
-            while model.level < end_level:
-                model.subdivide_()
-            # official: Adam is rebuilt from scratch (moments reset), LR stepped down
-            optimizer = build_optimizer(model, tp.lr_after_subdivision, tp.meanshape_lr_scale)
-            net = _wrap(model, run)
-        es = _epoch_seed(tp.seed, epoch)
-        _seed_all(es + 7_777 * run.rank)
-        if run.device.type == "cuda":
-            torch.cuda.manual_seed_all(es + 7_777 * run.rank)
-        generator.manual_seed(es)
-        if hasattr(run.train_ds, "set_epoch"):
-            run.train_ds.set_epoch(epoch)
-        if sampler is not None:
-            sampler.set_epoch(epoch)
-        loader = DataLoader(
-            run.train_ds,
-            batch_size=per_rank,
-            shuffle=sampler is None,
-            sampler=sampler,
-            drop_last=True,
-            num_workers=tp.num_workers,
-            generator=generator,
-            worker_init_fn=_worker_init if tp.num_workers else None,
-            pin_memory=run.device.type == "cuda",
+    for epoch in range(start.epoch, tp.epochs):
+        if schedule.subdivides(epoch, model.level):
+            optimizer = _subdivide(model, schedule.end_level, tp)
+            net = _wrap(model, ctx.world, ctx.device)
+        loader = _epoch_loader(data, epoch, tp, ctx)
+        metrics, step = _train_epoch(
+            net, model, criterion, optimizer, loader, step, epoch, flip, tp, ctx
         )
-        n_steps = len(loader)
-        if tp.max_steps_per_epoch > 0:
-            n_steps = min(n_steps, tp.max_steps_per_epoch)
-        net.train()
-        criterion.train()
-        sums: dict[str, torch.Tensor] = {}
-        iou_sum = torch.zeros((), device=run.device)
-        seen, done = 0, 0
-        t0 = time.perf_counter()
-        show = (
-            run.progress and is_main
-        )  # no tqdm object (nor its monitor thread) if off
-        desc = f"epoch {epoch + 1}/{tp.epochs}"
-        bar = (
-            tqdm(total=n_steps, desc=desc, leave=False, dynamic_ncols=True)
-            if show
-            else None
-        )
-        for i, batch in enumerate(loader):
-            if i >= n_steps:
-                break
-            b = _to_device(batch, run.device)
-            image, mask, cam = b["image"].float(), b["mask"].float(), b["cam"].float()
-            flip = None
-            if run.loss_params.flip_predictions:
-                flip = torch.rand(image.shape[0]) < 0.5  # global RNG: seeded per epoch
-            amp = (
-                torch.autocast("cuda", dtype=torch.bfloat16)
-                if use_amp
-                else nullcontext()
-            )
-            with amp:
-                pred = net(image)
-            out = criterion(
-                pred, model.faces, model.sphere_verts, image, mask, cam, flip
-            )
-            checked = {**out.terms, "total": out.total}
-            _check_finite_all(checked, step, run)
-            optimizer.zero_grad(set_to_none=True)
-            out.total.backward()
-            optimizer.step()
-            step += 1
-            for k, v in checked.items():
-                sums[k] = sums.get(k, 0.0) + v.detach()
-            iou_sum = iou_sum + mask_iou(out.alpha.detach(), out.mask).sum()
-            seen += image.shape[0]
-            done += 1
-            if bar is not None:
-                dt = max(time.perf_counter() - t0, 1e-9)
-                bar.set_postfix(
-                    loss=f"{float(out.total.detach()):.4f}",
-                    img_s=f"{seen * run.world / dt:.1f}",
-                )
-                bar.update(1)
-        if bar is not None:
-            bar.close()
-        elapsed = time.perf_counter() - t0
-        metrics = _epoch_metrics(sums, iou_sum, seen, max(done, 1), run)
-        metrics["train/images_per_s"] = seen * run.world / max(elapsed, 1e-9)
-        if run.world > 1:
+        if ctx.world > 1:
             for buf in model.buffers():  # identical replicas at every epoch end
                 dist.broadcast(buf, 0)
-        if is_main and run.val_ds is not None:
-            metrics.update(_validate(model, criterion, run))
-        row = {
-            "epoch": epoch + 1,
-            "step": step,
-            "level": model.level,
-            "lr": optimizer.param_groups[0]["lr"],
-            "percept_enabled": criterion.percept_enabled,
-            **metrics,
-        }
-        history.append(row)
-        if is_main:
-            log_every = max(tp.log_every_epochs, 1)
-            last = epoch + 1 == tp.epochs
-            if run.log_metrics is not None and ((epoch + 1) % log_every == 0 or last):
-                run.log_metrics(
-                    {k: v for k, v in row.items() if k != "epoch"}, epoch + 1
-                )
-            every = tp.artifacts_every_epochs
-            if every > 0 and ((epoch + 1) % every == 0 or epoch + 1 == tp.epochs):
-                files = _write_artifacts(model, criterion, run, epoch + 1)
-                artifacts += files
-                if run.log_artifact is not None:
-                    for f in files:
-                        run.log_artifact(f)
-            save_checkpoint(
-                ckpt_path,
-                model,
-                optimizer,
-                epoch=epoch + 1,
-                step=step,
-                params=run.params_dict,
-                rng=rng_state(generator),
-                history=history,
+        if ctx.is_main and data.val is not None:
+            cap = tp.max_steps_per_epoch
+            rasterizer = criterion.rasterizer
+            val = _validate(model, rasterizer, data.val, tp.batch_size, cap, ctx.device)
+            metrics.update(val)
+        done = epoch + 1
+        history.append(
+            {
+                "epoch": done,
+                "step": step,
+                "level": model.level,
+                "lr": optimizer.param_groups[0]["lr"],
+                "percept_enabled": criterion.percept_enabled,
+                **metrics,
+            }
+        )
+        if ctx.is_main:
+            artifacts += _end_epoch(
+                model, criterion, optimizer, data, history, tp, params_dict, ctx
             )
-            _write_history(run.out_dir, history)
-        if run.world > 1:
+        if ctx.world > 1:
             dist.barrier()
-
     model.eval()
     return TrainResult(
         model=model,
-        checkpoint=ckpt_path,
+        checkpoint=ctx.checkpoint,
         history=history,
-        epochs=max(tp.epochs, start_epoch),
+        epochs=max(tp.epochs, start.epoch),
         steps=step,
         level=model.level,
-        resumed_from=resumed_from,
+        resumed_from=start.epoch,
         artifacts=artifacts,
     )
 
 
-def _check_finite_all(terms: dict[str, torch.Tensor], step: int, run: _Run) -> None:
-    if run.world > 1:
+def _subdivide(model: MCMR, level: int, tp: TrainParams) -> torch.optim.Adam:
+    """Subdivide ``model`` up to ``level``; the optimizer for the rest of the run."""
+    while model.level < level:
+        model.subdivide_()
+    # official: Adam is rebuilt from scratch (moments reset), LR stepped down
+    return build_optimizer(model, tp.lr_after_subdivision, tp.meanshape_lr_scale)
+
+
+def _epoch_loader(
+    data: _Data, epoch: int, tp: TrainParams, ctx: _RunContext
+) -> DataLoader:
+    """Reseed every RNG from ``(seed, epoch, rank)``; the loader of epoch ``epoch``."""
+    es = _epoch_seed(tp.seed, epoch)
+    _seed_all(es + 7_777 * ctx.rank)
+    if ctx.device.type == "cuda":
+        torch.cuda.manual_seed_all(es + 7_777 * ctx.rank)
+    data.generator.manual_seed(es)
+    if hasattr(data.train, "set_epoch"):
+        data.train.set_epoch(epoch)
+    sampler = None
+    if ctx.world > 1:
+        sampler = DistributedSampler(
+            data.train,
+            num_replicas=ctx.world,
+            rank=ctx.rank,
+            shuffle=True,
+            seed=tp.seed,
+            drop_last=True,
+        )
+        sampler.set_epoch(epoch)
+    return DataLoader(
+        data.train,
+        batch_size=data.per_rank,
+        shuffle=sampler is None,
+        sampler=sampler,
+        drop_last=True,
+        num_workers=tp.num_workers,
+        generator=data.generator,
+        worker_init_fn=_worker_init if tp.num_workers else None,
+        pin_memory=ctx.device.type == "cuda",
+    )
+
+
+def _train_epoch(
+    net: torch.nn.Module,
+    model: MCMR,
+    criterion: MCMRCriterion,
+    optimizer: torch.optim.Optimizer,
+    loader: DataLoader,
+    step: int,
+    epoch: int,
+    flip_predictions: bool,
+    tp: TrainParams,
+    ctx: _RunContext,
+) -> tuple[dict[str, float], int]:
+    """One epoch of optimizer steps (at most ``tp.max_steps_per_epoch``).
+
+    Returns:
+        The epoch's ``train/*`` metrics (averaged over steps and ranks) and the step
+        count after it.
+    """
+    n_steps = len(loader)
+    if tp.max_steps_per_epoch > 0:
+        n_steps = min(n_steps, tp.max_steps_per_epoch)
+    use_amp = bool(tp.amp_bf16) and ctx.device.type == "cuda"
+    net.train()
+    criterion.train()
+    sums: dict[str, torch.Tensor] = {}
+    iou_sum = torch.zeros((), device=ctx.device)
+    seen, done = 0, 0
+    t0 = time.perf_counter()
+    bar = None  # no tqdm object (nor its monitor thread) if off
+    if ctx.progress and ctx.is_main:
+        desc = f"epoch {epoch + 1}/{tp.epochs}"
+        bar = tqdm(total=n_steps, desc=desc, leave=False, dynamic_ncols=True)
+    for i, batch in enumerate(loader):
+        if i >= n_steps:
+            break
+        b = _to_device(batch, ctx.device)
+        image, mask, cam = b["image"].float(), b["mask"].float(), b["cam"].float()
+        flip = None
+        if flip_predictions:
+            flip = torch.rand(image.shape[0]) < 0.5  # global RNG: seeded per epoch
+        with torch.autocast("cuda", dtype=torch.bfloat16) if use_amp else nullcontext():
+            pred = net(image)
+        out = criterion(pred, model.faces, model.sphere_verts, image, mask, cam, flip)
+        terms = {**out.terms, "total": out.total}
+        _check_finite_all(terms, step, ctx.world)
+        optimizer.zero_grad(set_to_none=True)
+        out.total.backward()
+        optimizer.step()
+        step += 1
+        for k, v in terms.items():
+            sums[k] = sums.get(k, 0.0) + v.detach()
+        iou_sum = iou_sum + mask_iou(out.alpha.detach(), out.mask).sum()
+        seen += image.shape[0]
+        done += 1
+        if bar is not None:
+            dt = max(time.perf_counter() - t0, 1e-9)
+            loss, rate = float(out.total.detach()), seen * ctx.world / dt
+            bar.set_postfix(loss=f"{loss:.4f}", img_s=f"{rate:.1f}")
+            bar.update(1)
+    if bar is not None:
+        bar.close()
+    elapsed = time.perf_counter() - t0
+    metrics = _epoch_metrics(sums, iou_sum, seen, max(done, 1), ctx.world)
+    metrics["train/images_per_s"] = seen * ctx.world / max(elapsed, 1e-9)
+    return metrics, step
+
+
+def _end_epoch(
+    model: MCMR,
+    criterion: MCMRCriterion,
+    optimizer: torch.optim.Optimizer,
+    data: _Data,
+    history: list[dict[str, Any]],
+    tp: TrainParams,
+    params_dict: dict[str, Any] | None,
+    ctx: _RunContext,
+) -> list[Path]:
+    """Rank 0 after the epoch of ``history[-1]``: log, artifacts, checkpoint, history.
+
+    Returns:
+        The artifact files written (none unless ``tp.artifacts_every_epochs`` is due).
+    """
+    row = history[-1]
+    done = row["epoch"]
+    log_every = max(tp.log_every_epochs, 1)
+    if ctx.log_metrics is not None and _due(done, log_every, tp.epochs):
+        ctx.log_metrics({k: v for k, v in row.items() if k != "epoch"}, done)
+    files: list[Path] = []
+    if _due(done, tp.artifacts_every_epochs, tp.epochs):
+        folder = ctx.out_dir / "artifacts" / f"epoch_{done:04d}"
+        ds = data.val if data.val is not None else data.train
+        files = _write_artifacts(model, criterion.rasterizer, ds, folder, ctx.device)
+        if ctx.log_artifact is not None:
+            for f in files:
+                ctx.log_artifact(f)
+    save_checkpoint(
+        ctx.checkpoint,
+        model,
+        optimizer,
+        epoch=done,
+        step=row["step"],
+        params=params_dict,
+        rng=rng_state(data.generator),
+        history=history,
+    )
+    _write_history(ctx.out_dir, history)
+    return files
+
+
+def _check_finite_all(terms: dict[str, torch.Tensor], step: int, world: int) -> None:
+    if world > 1:
         # every rank must stop together, or the others hang in the next all-reduce
         bad = torch.stack(
             [~torch.isfinite(v.detach().float()) for v in terms.values()]
@@ -531,47 +710,51 @@ def _epoch_metrics(
     iou_sum: torch.Tensor,
     seen: int,
     steps: int,
-    run: _Run,
+    world: int,
 ) -> dict[str, float]:
     names = sorted(sums)
     if not names:
         return {}
     vec = torch.stack([sums[k].float() for k in names] + [iou_sum.float()])
     vec = torch.cat([vec, torch.tensor([float(seen)], device=vec.device)])
-    if run.world > 1:
+    if world > 1:
         dist.all_reduce(vec)
-        vec[:-2] = vec[:-2] / run.world
+        vec[:-2] = vec[:-2] / world
     vals = vec.tolist()
     out = {f"train/{k}": vals[i] / steps for i, k in enumerate(names)}
     out["train/mask_iou"] = vals[-2] / max(vals[-1], 1.0)
     return out
 
 
-def _val_loader(run: _Run) -> DataLoader:
-    return DataLoader(run.val_ds, batch_size=run.tp.batch_size, shuffle=False)
-
-
 @torch.no_grad()
-def _validate(model: MCMR, criterion: MCMRCriterion, run: _Run) -> dict[str, float]:
+def _validate(
+    model: MCMR,
+    rasterizer: SoftRasterizer,
+    val_ds: Dataset,
+    batch_size: int,
+    max_steps: int,
+    device: torch.device,
+) -> dict[str, float]:
     """Val metrics in eval mode: mask IoU of V_hat under the GT camera, and shape selection.
 
     ``val/selection_acc`` is the majority-mapping accuracy of the argmax meanshape as a
     category classifier (the paper's unsupervised classification); ``val/usage_<i>`` is
-    the fraction of val images whose argmax is meanshape i (N > 1 only).
+    the fraction of val images whose argmax is meanshape i (N > 1 only). At most
+    ``max_steps`` batches are read (0: all).
     """
     was_training = model.training
     model.eval()
     total, count = 0.0, 0
     picks, cats = [], []
-    cap = run.tp.max_steps_per_epoch
-    for i, batch in enumerate(_val_loader(run)):
-        if cap > 0 and i >= cap:
+    loader = DataLoader(val_ds, batch_size=batch_size, shuffle=False)
+    for i, batch in enumerate(loader):
+        if max_steps > 0 and i >= max_steps:
             break
-        b = _to_device(batch, run.device)
+        b = _to_device(batch, device)
         pred = model(b["image"].float())
         cam = b["cam"].float()
         proj = project(pred.verts.float(), cam[:, :1], cam[:, 1:3], cam[:, 3:])
-        alpha = criterion.rasterizer(proj, model.faces).alpha
+        alpha = rasterizer(proj, model.faces).alpha
         total += float(mask_iou(alpha, b["mask"].float()).sum())
         count += b["image"].shape[0]
         picks.append(pred.weights.argmax(1).cpu())
@@ -581,7 +764,9 @@ def _validate(model: MCMR, criterion: MCMRCriterion, run: _Run) -> dict[str, flo
     n = model.num_meanshapes
     if count and n > 1:
         pick, cat = torch.cat(picks), torch.cat(cats)
-        out["val/selection_acc"] = classification_accuracy(pick, cat, n).majority_accuracy
+        out["val/selection_acc"] = classification_accuracy(
+            pick, cat, n
+        ).majority_accuracy
         usage = torch.bincount(pick, minlength=n).float() / pick.numel()
         out.update({f"val/usage_{i}": float(u) for i, u in enumerate(usage)})
     return out
@@ -589,28 +774,30 @@ def _validate(model: MCMR, criterion: MCMRCriterion, run: _Run) -> dict[str, flo
 
 @torch.no_grad()
 def _write_artifacts(
-    model: MCMR, criterion: MCMRCriterion, run: _Run, epoch: int
+    model: MCMR,
+    rasterizer: SoftRasterizer,
+    ds: Dataset,
+    folder: Path,
+    device: torch.device,
 ) -> list[Path]:
-    """Meanshape meshes (.obj) and a render grid (.png) of a few val/train crops."""
+    """Meanshape meshes (.obj) and a render grid (.png) of the first 8 crops of ``ds``."""
     from torchvision.utils import save_image
 
-    folder = run.out_dir / "artifacts" / f"epoch_{epoch:04d}"
     folder.mkdir(parents=True, exist_ok=True)
     files = []
     for i, verts in enumerate(model.meanshapes):
         files.append(write_obj(folder / f"meanshape_{i:02d}.obj", verts, model.faces))
-    ds = run.val_ds if run.val_ds is not None else run.train_ds
     k = min(len(ds), 8)
     items = [ds[i] for i in range(k)]
-    image = torch.stack([it["image"] for it in items]).float().to(run.device)
-    mask = torch.stack([it["mask"] for it in items]).float().to(run.device)
-    cam = torch.stack([it["cam"] for it in items]).float().to(run.device)
+    image = torch.stack([it["image"] for it in items]).float().to(device)
+    mask = torch.stack([it["mask"] for it in items]).float().to(device)
+    cam = torch.stack([it["cam"] for it in items]).float().to(device)
     was_training = model.training
     model.eval()
     pred = model(image)
     model.train(was_training)
     proj = project(pred.verts.float(), cam[:, :1], cam[:, 1:3], cam[:, 3:])
-    rendered = criterion.rasterizer(
+    rendered = rasterizer(
         proj, model.faces, None, pred.texture.float(), model.sphere_verts
     )
     rgb, alpha = rendered.rgb, rendered.alpha
