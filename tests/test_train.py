@@ -18,7 +18,9 @@ from pipeline.checkpoint import (
     load_checkpoint,
     load_model,
 )
+from pipeline.figures import evolution_figure
 from pipeline.losses import NonFiniteLossError
+from pipeline.meshio import read_obj
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _train_worker import run
@@ -95,6 +97,11 @@ def test_two_iteration_smoke(tmp_path):
         p.is_file() for p in files
     )
     assert sum(p.suffix == ".obj" for p in files) == 4  # 2 meanshapes x 2 epochs
+    # the last epoch's meshes read back as the trained meanshapes (6 decimals)
+    verts, faces = read_obj(tmp_path / "artifacts" / "epoch_0002" / "meanshape_01.obj")
+    assert torch.equal(faces, res.model.faces.cpu())
+    assert torch.allclose(verts, res.model.meanshapes[1].detach(), atol=1e-6)
+    assert evolution_figure(tmp_path, tmp_path / "evolution.png")
     # the checkpoint alone rebuilds the model (subdivision replayed)
     model, params = load_model(res.checkpoint)
     assert params == {"test": True, "epochs": 2} and model.level == 4
