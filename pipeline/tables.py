@@ -56,7 +56,6 @@ class TableSpec:
     caption: str
     columns: tuple[str, ...]
     rows: tuple[Row, ...]
-    experiment: str = ""  # MLflow experiment of its settings
 
 
 _TEX = (MASK_PRED, MASK_GT, SSIM, L1, FID)
@@ -89,7 +88,6 @@ TABLES: tuple[TableSpec, ...] = (
             Row("Ours, 2 meanshapes (joint)", "aerocar_n2_maskrcnn",
                 {"aeroplane": 0.448, "car": 0.686, "avg": 0.567}),
         ),
-        "table2",
     ),
     TableSpec(
         "table3_cub",
@@ -102,7 +100,6 @@ TABLES: tuple[TableSpec, ...] = (
             Row("Ours, 1 meanshape", "cub_n1", _pt(0.658, 0.721, 0.717, 0.064, 227.24)),
             Row("Ours, 14 meanshapes", "cub_n14", _pt(0.642, 0.723, 0.715, 0.065, 231.95)),
         ),
-        "table3",
     ),
     TableSpec(
         "table4_meanshapes",
@@ -118,7 +115,6 @@ TABLES: tuple[TableSpec, ...] = (
             Row("12 classes / 1", "all12_n1", _p(0.409, 0.602, 0.670, 0.660, 0.088, 357.51)),
             Row("12 classes / 12", "all12_n12", _p(0.425, 0.620, 0.685, 0.665, 0.086, 345.90)),
         ),
-        "table4",
     ),
     TableSpec(
         "table5_subdivision",
@@ -129,7 +125,6 @@ TABLES: tuple[TableSpec, ...] = (
             Row("4", "auto4_n4_l4", _pt(0.685, 0.756, 0.593, 0.101, 385.68)),
             Row("3 -> 4", "auto4_n4", _pt(0.711, 0.759, 0.607, 0.094, 380.15)),
         ),
-        "table5",
     ),
     TableSpec(
         "supp_masks",
@@ -145,7 +140,6 @@ TABLES: tuple[TableSpec, ...] = (
             Row("4 automotive / PointRend / 4", "auto4_n4",
                 _p(0.543, 0.711, 0.759, 0.607, 0.094, 380.15)),
         ),
-        "supp_masks",
     ),
     TableSpec(
         "supp_pretrain_p3d",
@@ -161,7 +155,6 @@ TABLES: tuple[TableSpec, ...] = (
             Row("4 automotive / scratch / 4", "auto4_n4_scratch",
                 _p(0.534, 0.632, 0.727, 0.580, 0.111, 392.71), needs_pretrained=False),
         ),
-        "supp_pretrain",
     ),
     TableSpec(
         "supp_pretrain_cub",
@@ -173,7 +166,6 @@ TABLES: tuple[TableSpec, ...] = (
             Row("scratch", "cub_n14_scratch", _pt(0.563, 0.699, 0.693, 0.077, 259.36),
                 needs_pretrained=False),
         ),
-        "supp_pretrain",
     ),
     TableSpec(
         "supp_cub_meanshapes",
@@ -185,7 +177,6 @@ TABLES: tuple[TableSpec, ...] = (
             Row("14", "cub_n14", _pt(0.642, 0.723, 0.715, 0.065, 231.95)),
             Row("18", "cub_n18", _pt(0.648, 0.724, 0.715, 0.065, 228.24)),
         ),
-        "supp_cub",
     ),
     TableSpec(
         "supp_classification",
@@ -198,7 +189,6 @@ TABLES: tuple[TableSpec, ...] = (
                 {"cls_acc_merged": 0.9345}),
             Row("12 classes / 12", "all12_n12", {}),
         ),
-        "supp_classification",
     ),
 )
 
@@ -221,28 +211,6 @@ PERF_PAPER = (
     ("U-CMR", 19.89, 3.38, "5.10 +- 2.91"),
     ("Ours (paper, GTX 1080 Ti)", 20.10, 3.74, "4.43 +- 0.19"),
 )
-
-
-def setting_experiment() -> dict[str, str]:
-    """MLflow experiment of each setting: the first table that lists it."""
-    out: dict[str, str] = {}
-    for t in TABLES:
-        for r in t.rows:
-            if r.setting:
-                for s in r.setting.split("+"):
-                    out.setdefault(s, t.experiment)
-    return out
-
-
-def setting_tables() -> dict[str, list[str]]:
-    """Every table that shows each setting."""
-    out: dict[str, list[str]] = {}
-    for t in TABLES:
-        for r in t.rows:
-            if r.setting:
-                for s in r.setting.split("+"):
-                    out.setdefault(s, []).append(t.name)
-    return out
 
 
 @dataclass

@@ -7,7 +7,6 @@ for the figures), and logs the numbers into the setting's MLflow training run.
 
 from __future__ import annotations
 
-import json
 import sys
 import time
 
@@ -19,7 +18,7 @@ from pipeline.atomic import atomic_dir, write_json
 from pipeline.checkpoint import load_model
 from pipeline.data.loader import CropDataset
 from pipeline.evaluate import evaluate
-from pipeline.tables import setting_experiment
+from pipeline.settings import experiment_of, mask_set, read_alias
 from stages.common import DATA, MODELS, REPORTS, params_or_exit
 from stages.tracking import stage_run
 
@@ -38,15 +37,15 @@ def main(name: str) -> None:
     params = params_or_exit()
     setting = params.setting(name)
     metrics_path, eval_dir = REPORTS / "metrics" / f"{name}.json", REPORTS / "eval" / name
-    alias = MODELS / name / "alias.json"
-    if alias.exists():
-        write_json(metrics_path, json.loads(alias.read_text()))
+    alias = read_alias(MODELS / name)
+    if alias is not None:
+        write_json(metrics_path, alias)
         eval_dir.mkdir(parents=True, exist_ok=True)
         return
     t0 = time.perf_counter()
     device = "cuda" if torch.cuda.is_available() else "cpu"
     model, _ = load_model(MODELS / name / "checkpoint.pt", device)
-    folder = DATA / "preprocessed" / f"{setting.dataset}-{setting.masks}"
+    folder = DATA / "preprocessed" / mask_set(setting)
     test_ds = CropDataset(folder, "test", setting.classes)
     result = evaluate(model, test_ds, DATA / "source" / setting.dataset, list(setting.classes), params.eval,
                       device=device, progress=lambda it: tqdm(it, desc=f"evaluate {name}"))
@@ -61,7 +60,7 @@ def main(name: str) -> None:
     # The train run is keyed by the digest it was trained with (an eval-only change keeps it).
     stamp = MODELS / name / "params_digest.txt"
     digest = stamp.read_text().strip() if stamp.exists() else params.digest()
-    with stage_run(setting_experiment().get(name, "other"), name, f"evaluate@{name}", digest,
+    with stage_run(experiment_of(name), name, f"evaluate@{name}", digest,
                    reuse_setting=name, tags={"mcmr.setting": name}) as mlflow:
         mlflow.log_metrics({f"test.{k}": v for k, v in flat_numbers(m).items()})
         mlflow.log_artifact(str(metrics_path), artifact_path="evaluation")

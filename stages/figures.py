@@ -2,14 +2,13 @@
 
 from __future__ import annotations
 
-import json
-
 import numpy as np
 
 from pipeline.atomic import atomic_dir
 from pipeline.data.synth import contact_sheet
 from pipeline.figures import evolution_figure, grid_image, meanshape_figure, qualitative_figure, save_png, weights_figure
 from pipeline.reports import figure_name
+from pipeline.settings import read_alias
 from stages.common import DATA, MODELS, REPORTS, params_or_exit
 
 FIGURES = REPORTS / "figures"
@@ -23,8 +22,8 @@ def main() -> None:
         for name in params.settings:
             npz = REPORTS / "eval" / name / "figures.npz"
             if not npz.exists():
-                alias = MODELS / name / "alias.json"
-                note = json.loads(alias.read_text())["reason"] if alias.exists() else "not evaluated"
+                alias = read_alias(MODELS / name)
+                note = alias["reason"] if alias is not None else "not evaluated"
                 for kind in ("meanshapes", "qualitative", "evolution", "weights"):
                     save_png(grid_image([[np.ones((3, 8, 8))]], [note[:18]]), tmp / figure_name(kind, name))
                 continue

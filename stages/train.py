@@ -13,23 +13,10 @@ import torch
 
 from pipeline.atomic import write_json
 from pipeline.data.loader import CropDataset
-from pipeline.tables import setting_experiment, setting_tables
+from pipeline.settings import alias_of, experiment_of, mask_set, tables_of, write_alias
 from pipeline.train import fit
 from stages.common import DATA, MODELS, REPORTS, params_or_exit
 from stages.tracking import stage_run
-
-
-def twin_of(name: str, params) -> str | None:
-    """The pretrained setting a ``pretrained: false`` setting would repeat without weights."""
-    s = params.setting(name)
-    if s.pretrained or params.model.imagenet_weights is not None:
-        return None
-    for other, o in params.settings.items():
-        if other != name and o.pretrained and (o.dataset, o.classes, o.meanshapes, o.subdivision, o.masks) == (
-            s.dataset, s.classes, s.meanshapes, s.subdivision, s.masks
-        ):
-            return other
-    return None
 
 
 def numeric(d: dict) -> dict:
@@ -41,14 +28,13 @@ def main(name: str) -> None:
     setting = params.setting(name)
     out, plots = MODELS / name, REPORTS / "plots" / f"{name}.json"
     digest = params.digest()
-    twin = twin_of(name, params)
+    twin = alias_of(name, params)
     if twin is not None:
         shutil.rmtree(out, ignore_errors=True)
-        write_json(out / "alias.json", {"alias_of": twin, "reason": "no ImageNet weights: "
-                   f"{twin} already trained from scratch with the same setting"})
+        write_alias(out, twin)
         write_json(plots, [])
         tags = {"mcmr.setting": name, "mcmr.alias_of": twin}
-        with stage_run(setting_experiment().get(name, "other"), name, f"train@{name}", digest, tags=tags) as mlflow:
+        with stage_run(experiment_of(name), name, f"train@{name}", digest, tags=tags) as mlflow:
             mlflow.log_params({"alias_of": twin, "pretrained_used": False})
         print(f"train@{name}: same run as {twin} (no ImageNet weights); nothing to train")
         return
@@ -57,15 +43,15 @@ def main(name: str) -> None:
         shutil.rmtree(out)  # params changed: never resume someone else's run
     out.mkdir(parents=True, exist_ok=True)
     stamp.write_text(digest + "\n")
-    folder = DATA / "preprocessed" / f"{setting.dataset}-{setting.masks}"
+    folder = DATA / "preprocessed" / mask_set(setting)
     pp, tp = params.preprocess, params.train
     train_ds = CropDataset(folder, "train", setting.classes, augment=True, jitter_factor=pp.jitter_factor,
                            flip_probability=pp.flip_probability, seed=tp.seed)
     val_ds = CropDataset(folder, "val", setting.classes)
     val_ds = val_ds if len(val_ds) else None  # tiny profiles can have an empty val split
     device = "cuda" if torch.cuda.is_available() else "cpu"
-    tags = {"mcmr.setting": name, "mcmr.tables": ",".join(setting_tables().get(name, []))}
-    with stage_run(setting_experiment().get(name, "other"), name, f"train@{name}", digest, tags=tags) as mlflow:
+    tags = {"mcmr.setting": name, "mcmr.tables": ",".join(tables_of(name))}
+    with stage_run(experiment_of(name), name, f"train@{name}", digest, tags=tags) as mlflow:
         mlflow.log_params({**params.flat(), **{f"setting.{k}": v for k, v in params.to_dict()["settings"][name].items()},
                            "pretrained_used": params.model.imagenet_weights is not None and setting.pretrained,
                            "percept_enabled": params.loss.vgg_weights is not None})

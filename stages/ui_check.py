@@ -19,7 +19,7 @@ and looks for every run name in the rendered DOM of its experiment page
 (``chromium --dump-dom``). The server's process group is always killed at the end.
 
 Expected runs: ``--expect`` (repeatable), else each setting of params.yaml as a run of
-its table's experiment (``pipeline.tables.setting_experiment``).
+its table's experiment (``pipeline.settings.setting_experiment``).
 Exit status: 0 all found; 1 an experiment or run is missing; 2 cannot check (no
 chromium, no store, the server did not come up).
 """
@@ -239,7 +239,7 @@ def missing_runs(expected: dict[str, list[str]], store: dict[str, dict]) -> list
 def expected_from_params(path: Path = Path("params.yaml")) -> dict[str, list[str]]:
     """Each setting of params.yaml as a run of its table's experiment."""
     from pipeline.config import ParamsError, load_params
-    from pipeline.tables import setting_experiment
+    from pipeline.settings import setting_experiment
 
     try:
         settings = load_params(path).settings

@@ -7,7 +7,6 @@ from pipeline.tables import (
     IOU3D,
     build_tables,
     empty_cells,
-    setting_experiment,
     summarize_claims,
     to_csv,
     to_latex,
@@ -60,11 +59,18 @@ def test_missing_metrics_give_reasons():
     assert "not run" in t4.rows[0][2]
 
 
-def test_claims_and_experiments():
+def test_claims():
     m = {"aerocar_n1": {IOU3D: 0.4, "mask_iou_pred_cam": 0.5},
          "aerocar_n2": {IOU3D: 0.5, "mask_iou_pred_cam": 0.6, "cls_acc_majority": 0.99}}
     claims = summarize_claims(m)
     assert claims[0]["holds"] is True and claims[2]["holds"] is None
-    exp = setting_experiment()
-    assert exp["aerocar_n2_maskrcnn"] == "table2" and exp["auto4_n4"] == "table4"
-    assert exp["auto4_n4_l3"] == "table5" and exp["cub_n10"] == "supp_cub"
+
+
+def test_specs_show_the_settings_the_registry_lists():
+    from pipeline.settings import PAPER_TABLES
+    from pipeline.tables import TABLES
+
+    assert [t.name for t in TABLES] == [t.name for t in PAPER_TABLES]
+    for spec, reg in zip(TABLES, PAPER_TABLES):
+        shown = [s for r in spec.rows if r.setting for s in r.setting.split("+")]
+        assert tuple(dict.fromkeys(shown)) == reg.settings, spec.name

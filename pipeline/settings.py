@@ -1,0 +1,171 @@
+"""The settings registry: which settings exist, where each is shown, logged and trained.
+
+A setting is one entry of ``params.yaml``'s ``settings:`` (a
+:class:`~pipeline.config.Setting`, one or several rows of the paper's tables). Every
+other module asks this one about a setting:
+
+- the paper tables that show it (:data:`PAPER_TABLES`, :func:`tables_of`) and the
+  MLflow experiment its runs are logged to (:func:`experiment_of`: that of the first
+  table showing it; ``pipeline/tables/specs.py`` holds the rows, a test keeps both
+  in step);
+- the mask set it trains and is evaluated on (:func:`mask_set`:
+  ``<dataset>-<masks>``, the name of its ``data/masks/`` and ``data/preprocessed/``
+  folders; :func:`split_mask_set` is the inverse);
+- its twin (:func:`pretrained_twin`): a ``pretrained: false`` setting equal to a
+  pretrained one in the whole record except that flag and the description. Without
+  ImageNet weights both would train from scratch, so the unpretrained one is an alias
+  (:func:`alias_of`): its train stage records ``alias.json`` (:func:`write_alias`)
+  instead of repeating the run, and later stages read it (:func:`read_alias`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from pipeline.atomic import write_json
+from pipeline.config import DATASETS, MASK_SOURCES, Params, Setting
+
+ALIAS_FILE = "alias.json"
+OTHER_EXPERIMENT = "other"  # runs of a setting that no table shows
+
+
+@dataclass(frozen=True)
+class PaperTable:
+    """A table of the paper as the registry sees it.
+
+    Attributes:
+        name: the table's name (``TableSpec.name`` and the file names under
+            ``reports/tables/``).
+        experiment: the MLflow experiment of the settings it is the first to show.
+        settings: the settings its rows show, in row order.
+    """
+
+    name: str
+    experiment: str
+    settings: tuple[str, ...]
+
+
+PAPER_TABLES: tuple[PaperTable, ...] = (
+    PaperTable(
+        "table2_p3d_iou3d", "table2", ("aeroplane_n8", "car_n10", "aerocar_n2_maskrcnn")
+    ),
+    PaperTable("table3_cub", "table3", ("cub_n1", "cub_n14")),
+    PaperTable(
+        "table4_meanshapes",
+        "table4",
+        ("aerocar_n1", "aerocar_n2", "auto4_n1", "auto4_n4", "all12_n1", "all12_n12"),
+    ),
+    PaperTable(
+        "table5_subdivision", "table5", ("auto4_n4_l3", "auto4_n4_l4", "auto4_n4")
+    ),
+    PaperTable(
+        "supp_masks",
+        "supp_masks",
+        ("aerocar_n2_maskrcnn", "aerocar_n2", "auto4_n4_maskrcnn", "auto4_n4"),
+    ),
+    PaperTable(
+        "supp_pretrain_p3d",
+        "supp_pretrain",
+        ("aerocar_n2", "aerocar_n2_scratch", "auto4_n4", "auto4_n4_scratch"),
+    ),
+    PaperTable("supp_pretrain_cub", "supp_pretrain", ("cub_n14", "cub_n14_scratch")),
+    PaperTable(
+        "supp_cub_meanshapes", "supp_cub", ("cub_n1", "cub_n10", "cub_n14", "cub_n18")
+    ),
+    PaperTable(
+        "supp_classification",
+        "supp_classification",
+        ("aerocar_n2", "auto4_n4", "all12_n12"),
+    ),
+)
+
+
+def setting_experiment() -> dict[str, str]:
+    """MLflow experiment of every setting a table shows: the first table's."""
+    out: dict[str, str] = {}
+    for t in PAPER_TABLES:
+        for s in t.settings:
+            out.setdefault(s, t.experiment)
+    return out
+
+
+def experiment_of(name: str) -> str:
+    """MLflow experiment of setting ``name`` (:data:`OTHER_EXPERIMENT` if untabled)."""
+    return setting_experiment().get(name, OTHER_EXPERIMENT)
+
+
+def tables_of(name: str) -> tuple[str, ...]:
+    """Names of the paper tables that show setting ``name``, in table order."""
+    return tuple(t.name for t in PAPER_TABLES if name in t.settings)
+
+
+def mask_set(setting: Setting) -> str:
+    """``<dataset>-<masks>``: the mask set (and preprocessed folder) a setting uses."""
+    return f"{setting.dataset}-{setting.masks}"
+
+
+def split_mask_set(key: str) -> tuple[str, str]:
+    """``"p3d-pointrend"`` -> ``("p3d", "pointrend")``, the inverse of :func:`mask_set`.
+
+    Raises:
+        ValueError: an unknown dataset or mask source, naming the known ones.
+    """
+    dataset, _, masks = key.partition("-")
+    if dataset not in DATASETS:
+        raise ValueError(
+            f"mask set {key!r}: unknown dataset {dataset!r} (known: {DATASETS})"
+        )
+    if masks not in MASK_SOURCES:
+        raise ValueError(
+            f"mask set {key!r}: unknown mask source {masks!r} (known: {MASK_SOURCES})"
+        )
+    return dataset, masks
+
+
+def _without_pretraining(s: Setting) -> Setting:
+    # The whole record but the flag and the free text: a new field takes part by itself.
+    return dataclasses.replace(s, pretrained=False, description="")
+
+
+def pretrained_twin(name: str, params: Params) -> str | None:
+    """The pretrained setting that ``name`` (``pretrained: false``) differs from only
+    in the flag and the description, or None (also for a pretrained ``name``).
+
+    The first such setting in ``params.settings`` order; independent of whether
+    ImageNet weights are given (see :func:`alias_of`).
+    """
+    s = params.setting(name)
+    if s.pretrained:
+        return None
+    key = _without_pretraining(s)
+    for other, o in params.settings.items():
+        if other != name and o.pretrained and _without_pretraining(o) == key:
+            return other
+    return None
+
+
+def alias_of(name: str, params: Params) -> str | None:
+    """The setting whose run ``name`` repeats exactly, or None if it trains its own.
+
+    Without ImageNet weights (``model.imagenet_weights: null``) a pretrained setting
+    trains from scratch, so its ``pretrained: false`` twin would repeat that run.
+    """
+    if params.model.imagenet_weights is not None:
+        return None
+    return pretrained_twin(name, params)
+
+
+def write_alias(model_dir: Path, twin: str) -> None:
+    """Record in a setting's model folder that it is an alias of ``twin``."""
+    reason = f"no ImageNet weights: {twin} already trained from scratch with the same setting"
+    write_json(Path(model_dir) / ALIAS_FILE, {"alias_of": twin, "reason": reason})
+
+
+def read_alias(model_dir: Path) -> dict[str, Any] | None:
+    """The alias record of a setting's model folder (``alias_of``, ``reason``), or None."""
+    path = Path(model_dir) / ALIAS_FILE
+    return json.loads(path.read_text()) if path.exists() else None

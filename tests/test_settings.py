@@ -1,0 +1,156 @@
+"""The settings registry: experiments, tables, mask sets, twins and alias records."""
+
+import dataclasses
+from pathlib import Path
+
+import pytest
+
+from pipeline.config import Setting, load_params
+from pipeline.settings import (
+    OTHER_EXPERIMENT,
+    PAPER_TABLES,
+    alias_of,
+    experiment_of,
+    mask_set,
+    pretrained_twin,
+    read_alias,
+    setting_experiment,
+    split_mask_set,
+    tables_of,
+    write_alias,
+)
+
+ROOT = Path(__file__).resolve().parents[1]
+PARAMS = load_params(ROOT / "params.yaml")
+
+EXPERIMENTS = {
+    "aeroplane_n8": "table2",
+    "car_n10": "table2",
+    "aerocar_n2_maskrcnn": "table2",
+    "cub_n1": "table3",
+    "cub_n14": "table3",
+    "aerocar_n1": "table4",
+    "aerocar_n2": "table4",
+    "auto4_n1": "table4",
+    "auto4_n4": "table4",
+    "all12_n1": "table4",
+    "all12_n12": "table4",
+    "auto4_n4_l3": "table5",
+    "auto4_n4_l4": "table5",
+    "auto4_n4_maskrcnn": "supp_masks",
+    "aerocar_n2_scratch": "supp_pretrain",
+    "auto4_n4_scratch": "supp_pretrain",
+    "cub_n14_scratch": "supp_pretrain",
+    "cub_n10": "supp_cub",
+    "cub_n18": "supp_cub",
+}
+
+
+def _with_settings(params, **settings):
+    return dataclasses.replace(params, settings=settings)
+
+
+def _with_weights(params):
+    model = dataclasses.replace(params.model, imagenet_weights="/weights/resnet18.pt")
+    return dataclasses.replace(params, model=model)
+
+
+def test_every_setting_has_its_experiment_and_tables():
+    assert set(PARAMS.settings) == set(EXPERIMENTS)
+    for name in PARAMS.settings:
+        assert experiment_of(name) == EXPERIMENTS[name], name
+        assert tables_of(name), name
+    assert setting_experiment() == EXPERIMENTS
+    assert experiment_of("not_a_setting") == OTHER_EXPERIMENT
+    assert tables_of("not_a_setting") == ()
+
+
+def test_tables_of_lists_tables_in_order():
+    assert tables_of("auto4_n4") == (
+        "table4_meanshapes",
+        "table5_subdivision",
+        "supp_masks",
+        "supp_pretrain_p3d",
+        "supp_classification",
+    )
+    assert tables_of("cub_n14_scratch") == ("supp_pretrain_cub",)
+    names = [t.name for t in PAPER_TABLES]
+    assert len(names) == len(set(names))
+    for t in PAPER_TABLES:
+        assert len(t.settings) == len(set(t.settings)), t.name
+
+
+def test_mask_set_round_trip():
+    assert mask_set(PARAMS.setting("aerocar_n2")) == "p3d-pointrend"
+    assert mask_set(PARAMS.setting("cub_n1")) == "cub-gt"
+    for s in PARAMS.settings.values():
+        assert split_mask_set(mask_set(s)) == (s.dataset, s.masks)
+    with pytest.raises(ValueError, match="unknown dataset 'voc'"):
+        split_mask_set("voc-pointrend")
+    with pytest.raises(ValueError, match="unknown mask source 'sam'"):
+        split_mask_set("p3d-sam")
+
+
+def test_twins_of_params_yaml():
+    twins = {n: pretrained_twin(n, PARAMS) for n in PARAMS.settings}
+    assert {n: t for n, t in twins.items() if t} == {
+        "aerocar_n2_scratch": "aerocar_n2",
+        "auto4_n4_scratch": "auto4_n4",
+        "cub_n14_scratch": "cub_n14",
+    }
+    assert PARAMS.model.imagenet_weights is None
+    assert {n: alias_of(n, PARAMS) for n in PARAMS.settings} == twins
+    weighted = _with_weights(PARAMS)
+    assert all(alias_of(n, weighted) is None for n in PARAMS.settings)
+    assert pretrained_twin("cub_n14_scratch", weighted) == "cub_n14"
+
+
+def _bird(**kw):
+    return Setting(dataset="cub", classes=("bird",), meanshapes=14, masks="gt", **kw)
+
+
+def test_twin_compares_the_whole_record_but_flag_and_description():
+    base = _bird(description="ImageNet")
+    p = _with_settings(PARAMS, a=base, b=_bird(pretrained=False, description="scratch"))
+    assert alias_of("b", p) == "a"
+    assert alias_of("a", p) is None  # a pretrained setting is never an alias
+    for field, value in (
+        ("meanshapes", 10),
+        ("subdivision", (3, 3)),
+        ("classes", ("b2",)),
+    ):
+        other = dataclasses.replace(base, pretrained=False, **{field: value})
+        assert alias_of("b", _with_settings(PARAMS, a=base, b=other)) is None, field
+    # two unpretrained settings are not twins of each other
+    q = _with_settings(PARAMS, b=_bird(pretrained=False), c=_bird(pretrained=False))
+    assert alias_of("b", q) is None
+
+
+def test_a_new_field_takes_part_in_the_twin_relation():
+    # A knob added to Setting later must make rows differ without touching settings.py.
+    Knobbed = dataclasses.make_dataclass(
+        "Knobbed",
+        [("flip", bool, dataclasses.field(default=True))],
+        bases=(Setting,),
+        frozen=True,
+    )
+
+    def mk(**kw):
+        return Knobbed(
+            dataset="cub", classes=("bird",), meanshapes=14, masks="gt", **kw
+        )
+
+    same = _with_settings(PARAMS, a=mk(), b=mk(pretrained=False))
+    assert alias_of("b", same) == "a"
+    differs = _with_settings(PARAMS, a=mk(), b=mk(pretrained=False, flip=False))
+    assert alias_of("b", differs) is None
+
+
+def test_alias_record_round_trip(tmp_path):
+    assert read_alias(tmp_path / "cub_n14_scratch") is None
+    write_alias(tmp_path / "cub_n14_scratch", "cub_n14")
+    rec = read_alias(tmp_path / "cub_n14_scratch")
+    assert rec == {
+        "alias_of": "cub_n14",
+        "reason": "no ImageNet weights: cub_n14 already trained from scratch with the same setting",
+    }
