@@ -18,19 +18,10 @@ from pipeline.atomic import atomic_dir, write_json
 from pipeline.checkpoint import load_model
 from pipeline.data.loader import CropDataset
 from pipeline.evaluate import evaluate
+from pipeline.scalars import flat_numbers
 from pipeline.settings import experiment_of, mask_set, read_alias
 from stages.common import DATA, MODELS, REPORTS, params_or_exit
 from stages.tracking import stage_run
-
-
-def flat_numbers(d: dict, prefix: str = "") -> dict[str, float]:
-    out = {}
-    for k, v in d.items():
-        if isinstance(v, dict):
-            out.update(flat_numbers(v, f"{prefix}{k}."))
-        elif isinstance(v, (int, float)) and not isinstance(v, bool) and v == v:
-            out[f"{prefix}{k}"] = float(v)
-    return out
 
 
 def main(name: str) -> None:

@@ -13,14 +13,11 @@ import torch
 
 from pipeline.atomic import write_json
 from pipeline.data.loader import CropDataset
+from pipeline.scalars import flat_numbers
 from pipeline.settings import alias_of, experiment_of, mask_set, tables_of, write_alias
 from pipeline.train import fit
 from stages.common import DATA, MODELS, REPORTS, params_or_exit
 from stages.tracking import stage_run
-
-
-def numeric(d: dict) -> dict:
-    return {k: float(v) for k, v in d.items() if isinstance(v, (int, float)) and not isinstance(v, bool)}
 
 
 def main(name: str) -> None:
@@ -58,12 +55,12 @@ def main(name: str) -> None:
         result = fit(
             train_ds, val_ds, setting, params.model, params.loss_weights(setting.dataset), params.loss, tp,
             pp.image_size, out,
-            log_metrics=lambda m, step: mlflow.log_metrics(numeric(m), step=step),
+            log_metrics=lambda m, step: mlflow.log_metrics(flat_numbers(m, keep_nan=True), step=step),
             log_artifact=lambda p: mlflow.log_artifact(str(p), artifact_path="training"),
             resume=True, device=device, params_dict={"params": params.to_dict(), "setting": name},
         )
         mlflow.log_artifact(str(result.checkpoint), artifact_path="checkpoint")
-    write_json(plots, [{"epoch": h.get("epoch"), **numeric(h)} for h in result.history])
+    write_json(plots, [{"epoch": h.get("epoch"), **flat_numbers(h, keep_nan=True)} for h in result.history])
     write_json(out / "train_summary.json", {"epochs": result.epochs, "steps": result.steps, "level": result.level,
                                              "resumed_from": result.resumed_from})
     print(f"train@{name}: {result.epochs} epochs, {result.steps} steps, level {result.level}")
