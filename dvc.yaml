@@ -121,7 +121,7 @@ stages:
     cmd: python -m stages.tables
     deps:
       - stages/tables.py
-      - pipeline/tables.py
+      - pipeline/tables
       - pipeline/reports.py
       - reports/metrics
     params: [profile, profiles, settings, loss, model.imagenet_weights, data.source]

@@ -1,19 +1,13 @@
-"""Tables from fake per-setting metrics: every cell has a number or a reason."""
+"""Tables filled from fake per-setting metrics: every cell has a number or a reason."""
 
 from pathlib import Path
 
 from pipeline.config import load_params
-from pipeline.tables import (
-    IOU3D,
-    build_tables,
-    empty_cells,
-    summarize_claims,
-    to_csv,
-    to_latex,
-    to_markdown,
-)
+from pipeline.tables.fill import build_tables
+from pipeline.tables.render import empty_cells, to_csv, to_latex, to_markdown
+from pipeline.tables.specs import IOU3D
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def _fake(v, classes):
@@ -58,19 +52,3 @@ def test_missing_metrics_give_reasons():
     t4 = next(t for t in tables if t.name == "table4_meanshapes")
     assert "not run" in t4.rows[0][2]
 
-
-def test_claims():
-    m = {"aerocar_n1": {IOU3D: 0.4, "mask_iou_pred_cam": 0.5},
-         "aerocar_n2": {IOU3D: 0.5, "mask_iou_pred_cam": 0.6, "cls_acc_majority": 0.99}}
-    claims = summarize_claims(m)
-    assert claims[0]["holds"] is True and claims[2]["holds"] is None
-
-
-def test_specs_show_the_settings_the_registry_lists():
-    from pipeline.settings import PAPER_TABLES
-    from pipeline.tables import TABLES
-
-    assert [t.name for t in TABLES] == [t.name for t in PAPER_TABLES]
-    for spec, reg in zip(TABLES, PAPER_TABLES):
-        shown = [s for r in spec.rows if r.setting for s in r.setting.split("+")]
-        assert tuple(dict.fromkeys(shown)) == reg.settings, spec.name
