@@ -4,10 +4,11 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Optional
+from typing import NamedTuple
 
 from pipeline.config import Params
 from pipeline.tables.specs import (
+    AVG,
     FID,
     IOU3D,
     IOU3D_SOLID,
@@ -15,7 +16,6 @@ from pipeline.tables.specs import (
     PERF_PAPER,
     TABLE1,
     TABLES,
-    Row,
     TableSpec,
 )
 
@@ -24,7 +24,7 @@ from pipeline.tables.specs import (
 class Cell:
     """A filled cell: a number, or a reason why there is none."""
 
-    value: Optional[float] = None
+    value: float | None = None
     reason: str = ""
 
     def text(self, digits: int = 3) -> str:
@@ -32,7 +32,9 @@ class Cell:
             return self.reason or "-"
         if isinstance(self.value, float) and not math.isfinite(self.value):
             return "nan"
-        return f"{self.value:.2f}" if abs(self.value) >= 10 else f"{self.value:.{digits}f}"
+        return (
+            f"{self.value:.2f}" if abs(self.value) >= 10 else f"{self.value:.{digits}f}"
+        )
 
 
 @dataclass
@@ -46,16 +48,26 @@ class FilledTable:
     notes: list[str] = field(default_factory=list)
 
 
-def _metric(m: dict, key: str, per_class: Optional[str] = None) -> Cell:
-    if per_class is not None:
-        v = m.get("per_class", {}).get(per_class, {}).get(IOU3D)
-        return Cell(v) if v is not None else Cell(reason="no 3D ground truth")
+class _Found(NamedTuple):
+    """The metrics one setting of a row contributes (None + reason when there are none)."""
+
+    setting: str
+    metrics: dict | None
+    reason: str
+
+
+def _metric(m: dict, key: str) -> Cell:
     if key == FID and m.get(FID) is None:
         return Cell(reason=m.get("fid_reason", "not computed"))
     if key in (IOU3D, IOU3D_SOLID) and m.get(key) is None:
         return Cell(reason=m.get("iou3d_reason", "no 3D ground truth"))
     v = m.get(key)
     return Cell(float(v)) if v is not None else Cell(reason="not computed")
+
+
+def _class_metric(m: dict, key: str, cls: str) -> Cell:
+    v = m.get("per_class", {}).get(cls, {}).get(key)
+    return Cell(v) if v is not None else Cell(reason="no 3D ground truth")
 
 
 def _not_run_reason(setting: str, params: Params, metrics: dict[str, dict]) -> str:
@@ -65,80 +77,99 @@ def _not_run_reason(setting: str, params: Params, metrics: dict[str, dict]) -> s
 
 
 def _row_metrics(
-    row: Row, params: Params, metrics: dict[str, dict]
-) -> tuple[Optional[dict], str, str]:
-    """Metrics dict for a row (or None + reason) and a note about the run used."""
-    name = row.setting
-    assert name is not None
+    name: str, needs_pretrained: bool | None, params: Params, metrics: dict[str, dict]
+) -> tuple[dict | None, str, str]:
+    """Metrics dict of a row's setting (or None + reason) and a note about the run used."""
     weights_given = params.model.imagenet_weights is not None
-    if row.needs_pretrained is True and not weights_given:
+    if needs_pretrained is True and not weights_given:
         return None, "not run: no ImageNet weights (model.imagenet_weights)", ""
     if name in metrics and "alias_of" in metrics[name]:
         twin = metrics[name]["alias_of"]
         if twin in metrics and "alias_of" not in metrics[twin]:
-            return metrics[twin], "", f"{name}: same run as {twin} ({metrics[name].get('reason', '')})"
+            return (
+                metrics[twin],
+                "",
+                f"{name}: same run as {twin} ({metrics[name].get('reason', '')})",
+            )
         return None, f"not run: alias of {twin}, whose metrics are missing", ""
     if name in metrics:
         return metrics[name], "", ""
-    if row.needs_pretrained is False and name.endswith("_scratch"):
+    if needs_pretrained is False and name.endswith("_scratch"):
         twin = name.removesuffix("_scratch")
         m = metrics.get(twin)
         if m is not None and not m.get("pretrained_used", False):
-            return m, "", f"{name}: same run as {twin} (no ImageNet weights, so it trained from scratch)"
+            return (
+                m,
+                "",
+                f"{name}: same run as {twin} (no ImageNet weights, so it trained from scratch)",
+            )
     return None, "not run: " + _not_run_reason(name, params, metrics), ""
 
 
-def build_table(spec: TableSpec, metrics: dict[str, dict], params: Params, data_label: str) -> FilledTable:
+def build_table(
+    spec: TableSpec, metrics: dict[str, dict], params: Params, data_label: str
+) -> FilledTable:
     """Fill one table: per metric column, the paper's value and ours."""
     header = ["Approach / setting"]
     for c in spec.columns:
-        header += [f"{METRIC_LABELS.get(c, c)} (paper)", f"{METRIC_LABELS.get(c, c)} (ours)"]
+        header += [
+            f"{METRIC_LABELS.get(c, c)} (paper)",
+            f"{METRIC_LABELS.get(c, c)} (ours)",
+        ]
     header.append("Ours on")
     rows, notes = [], []
     for row in spec.rows:
         cells = [row.label]
-        if row.setting is None:
+        if not row.settings:
             for c in spec.columns:
                 cells += [Cell(row.paper.get(c)).text(), "-"]
             cells.append("published")
             rows.append(cells)
             continue
-        parts = row.setting.split("+")
         found = []
-        for part in parts:
-            m, reason, note = _row_metrics(Row(row.label, part, row.paper, row.needs_pretrained), params, metrics)
-            found.append((part, m, reason))
+        for name in row.settings:
+            m, reason, note = _row_metrics(name, row.needs_pretrained, params, metrics)
+            found.append(_Found(name, m, reason))
             if note:
                 notes.append(note)
         for c in spec.columns:
             cells.append(Cell(row.paper.get(c)).text())
-            cells.append(_fill(spec, c, found).text())
+            cells.append(_fill(spec, c, found, params).text())
         cells.append(data_label)
         rows.append(cells)
     return FilledTable(spec.name, spec.caption, header, rows, notes)
 
 
-def _fill(spec: TableSpec, column: str, found: list) -> Cell:
-    # Table 2: class columns, each from the setting that trained that class.
-    if spec.name.startswith("table2"):
-        if column == "avg":
-            vals = [_fill(spec, c, found) for c in ("aeroplane", "car")]
-            if all(v.value is not None for v in vals):
-                return Cell(sum(v.value for v in vals) / 2)
-            return Cell(reason=next(v.reason for v in vals if v.value is None))
-        for part, m, reason in found:
-            if m is None:
-                if len(found) == 1 or column in part:
-                    return Cell(reason=reason)
-                continue
-            pc = m.get("per_class", {})
-            if column in pc:
-                return _metric(m, IOU3D, per_class=column)
-        return Cell(reason="class not trained")
-    part, m, reason = found[0]
-    if m is None:
-        return Cell(reason=reason)
-    return _metric(m, column)
+def _fill(spec: TableSpec, column: str, found: list[_Found], params: Params) -> Cell:
+    if spec.per_class is None:
+        first = found[0]
+        return (
+            _metric(first.metrics, column)
+            if first.metrics is not None
+            else Cell(reason=first.reason)
+        )
+    if column == AVG:
+        vals = [_fill(spec, c, found, params) for c in spec.columns if c != AVG]
+        if all(v.value is not None for v in vals):
+            return Cell(sum(v.value for v in vals) / len(vals))
+        return Cell(reason=next(v.reason for v in vals if v.value is None))
+    return _class_cell(spec.per_class, column, found, params)
+
+
+def _class_cell(key: str, cls: str, found: list[_Found], params: Params) -> Cell:
+    """Metric ``key`` of class ``cls`` from the row's setting whose classes include it."""
+    unknown = None  # a setting missing from params.yaml may have been the one
+    for f in found:
+        if f.setting not in params.settings:
+            unknown = unknown or f
+        elif cls in params.settings[f.setting].classes:
+            if f.metrics is None:
+                return Cell(reason=f.reason)
+            if cls in f.metrics.get("per_class", {}):
+                return _class_metric(f.metrics, key, cls)
+    if unknown is not None:
+        return Cell(reason=unknown.reason)
+    return Cell(reason="class not trained")
 
 
 def build_tables(metrics: dict[str, dict], params: Params) -> list[FilledTable]:
@@ -152,7 +183,15 @@ def build_tables(metrics: dict[str, dict], params: Params) -> list[FilledTable]:
 
 
 def _table1() -> FilledTable:
-    header = ["Approach", "Keypoint", "Camera", "Mask", "W/o 3D template", "Multi-category", "Dynamic subdiv."]
+    header = [
+        "Approach",
+        "Keypoint",
+        "Camera",
+        "Mask",
+        "W/o 3D template",
+        "Multi-category",
+        "Dynamic subdiv.",
+    ]
     rows = [[r[0]] + ["x" if v else "" for v in r[1:]] for r in TABLE1]
     return FilledTable(
         "table1_methods",
@@ -163,7 +202,17 @@ def _table1() -> FilledTable:
 
 
 def _loss_table(params: Params) -> FilledTable:
-    keys = ("mask", "smooth_shape", "smooth_deform", "deform", "pose", "pose_reg", "color", "style", "percept")
+    keys = (
+        "mask",
+        "smooth_shape",
+        "smooth_deform",
+        "deform",
+        "pose",
+        "pose_reg",
+        "color",
+        "style",
+        "percept",
+    )
     header = ["Dataset"] + [f"lambda{i + 1} {k}" for i, k in enumerate(keys)]
     paper = {
         "p3d": (100.0, 6.0, 1.8, 0.05, 20.0, 2.0, 0.03, 0.05, 0.8),
@@ -178,28 +227,56 @@ def _loss_table(params: Params) -> FilledTable:
         "The official README uses pose_reg 0.1 and style 0.005 for Pascal3D+ (paper: 2.0 and 0.05).",
     ]
     if params.loss.vgg_weights is None:
-        notes.append("Perceptual (LPIPS-VGG) term off in these runs: no local VGG16 weights (loss.vgg_weights).")
-    return FilledTable("supp_loss_weights", "Loss weights (from params.yaml) beside the paper's.", header, rows, notes)
+        notes.append(
+            "Perceptual (LPIPS-VGG) term off in these runs: no local VGG16 weights (loss.vgg_weights)."
+        )
+    return FilledTable(
+        "supp_loss_weights",
+        "Loss weights (from params.yaml) beside the paper's.",
+        header,
+        rows,
+        notes,
+    )
 
 
 def _perf_table(metrics: dict[str, dict], label: str) -> FilledTable:
-    header = ["Method", "Params (M)", "Memory (GB)", "Inference (ms)", "Device", "Ours on"]
-    rows = [[m, f"{p:.2f}", f"{g:.2f}", t, "GTX 1080 Ti (paper)", "published"] for m, p, g, t in PERF_PAPER]
+    header = [
+        "Method",
+        "Params (M)",
+        "Memory (GB)",
+        "Inference (ms)",
+        "Device",
+        "Ours on",
+    ]
+    rows = [
+        [m, f"{p:.2f}", f"{g:.2f}", t, "GTX 1080 Ti (paper)", "published"]
+        for m, p, g, t in PERF_PAPER
+    ]
     notes = []
     for name in ("auto4_n4", "aerocar_n2", "cub_n1"):
         m = metrics.get(name)
         if m and "perf" in m:
             p = m["perf"]
-            rows.append([
-                f"Ours (this implementation, {name})",
-                f"{p['params_m']:.2f}",
-                f"{p['peak_memory_gb']:.2f}",
-                f"{p['latency_ms_mean']:.2f} +- {p['latency_ms_std']:.2f}",
-                p.get("device", "?"),
-                label,
-            ])
+            rows.append(
+                [
+                    f"Ours (this implementation, {name})",
+                    f"{p['params_m']:.2f}",
+                    f"{p['peak_memory_gb']:.2f}",
+                    f"{p['latency_ms_mean']:.2f} +- {p['latency_ms_std']:.2f}",
+                    p.get("device", "?"),
+                    label,
+                ]
+            )
             notes.append(p.get("protocol", ""))
             break
     else:
-        rows.append(["Ours (this implementation)", "not run", "not run", "not run", "-", label])
-    return FilledTable("supp_performance", "Parameters, memory and inference time.", header, rows, [n for n in notes if n])
+        rows.append(
+            ["Ours (this implementation)", "not run", "not run", "not run", "-", label]
+        )
+    return FilledTable(
+        "supp_performance",
+        "Parameters, memory and inference time.",
+        header,
+        rows,
+        [n for n in notes if n],
+    )

@@ -7,7 +7,6 @@ published competitor, with the paper's numbers).
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Optional
 
 # Metric keys written by pipeline.evaluate (reports/metrics/<setting>.json).
 IOU3D = "iou3d_surface"  # DRC protocol: surface voxelisation + hole filling
@@ -33,81 +32,200 @@ METRIC_LABELS = {
 
 @dataclass(frozen=True)
 class Row:
-    """One table row: our setting (or None for a published competitor)."""
+    """One table row: our run of one or more settings, or a published competitor.
+
+    Attributes:
+        label: the first cell.
+        settings: the settings whose metrics fill the row (one per class group in a
+            per-class table); empty for a published competitor.
+        paper: the paper's number per column key (missing: not reported).
+        needs_pretrained: True/False: the row is about pre-training.
+    """
 
     label: str
-    setting: Optional[str]
-    paper: dict[str, Optional[float]] = field(default_factory=dict)
-    needs_pretrained: Optional[bool] = None  # True/False: the row is about pre-training
-    per_class: Optional[str] = None  # take a per-class value (Table 2)
+    settings: tuple[str, ...] = ()
+    paper: dict[str, float] = field(default_factory=dict)
+    needs_pretrained: bool | None = None
 
 
 @dataclass(frozen=True)
 class TableSpec:
-    """A table of the paper (name, caption, metric columns, rows)."""
+    """A table of the paper.
+
+    Attributes:
+        name: file name stem under ``reports/tables/``.
+        caption: the caption.
+        columns: metric keys; in a per-class table, class names and :data:`AVG`.
+        rows: the rows, top to bottom.
+        per_class: the metric of a per-class table (Table 2): each class column is
+            that metric for the class, from the row's setting that trained it, and
+            :data:`AVG` their mean. None: the columns are metric keys.
+    """
 
     name: str
     caption: str
     columns: tuple[str, ...]
     rows: tuple[Row, ...]
+    per_class: str | None = None
 
 
+AVG = "avg"  # the mean of a per-class table's class columns
 _TEX = (MASK_PRED, MASK_GT, SSIM, L1, FID)
 _ALL = (IOU3D, IOU3D_SOLID) + _TEX
 
+# Keyword names of the paper's numbers in ours()/published(); other keywords (class
+# names, AVG, classification keys) are column keys already.
+_PAPER_KEYWORDS = {
+    "iou3d": IOU3D,
+    "iou3d_solid": IOU3D_SOLID,
+    "mask_pred": MASK_PRED,
+    "mask_gt": MASK_GT,
+    "ssim": SSIM,
+    "l1": L1,
+    "fid": FID,
+}
 
-def _p(*values):
-    keys = (IOU3D, MASK_PRED, MASK_GT, SSIM, L1, FID)
-    return {k: v for k, v in zip(keys, values)}
+
+def _paper(numbers: dict[str, float]) -> dict[str, float]:
+    return {_PAPER_KEYWORDS.get(k, k): v for k, v in numbers.items()}
 
 
-def _pt(*values):
-    keys = (MASK_PRED, MASK_GT, SSIM, L1, FID)
-    return {k: v for k, v in zip(keys, values)}
+def published(label: str, **paper: float) -> Row:
+    """A competitor's row: the paper's numbers, no run of ours."""
+    return Row(label, (), _paper(paper))
+
+
+def ours(
+    label: str, *settings: str, needs_pretrained: bool | None = None, **paper: float
+) -> Row:
+    """A row filled from our run(s) of ``settings``, beside the paper's numbers."""
+    return Row(label, settings, _paper(paper), needs_pretrained)
 
 
 TABLES: tuple[TableSpec, ...] = (
     TableSpec(
         "table2_p3d_iou3d",
         "3D IoU on Pascal3D+ (aeroplane, car): independent (N = CAD sub-types) and joint (2 meanshapes).",
-        ("aeroplane", "car", "avg"),
+        ("aeroplane", "car", AVG),
         (
-            Row("CSDM (indep.)", None, {"aeroplane": 0.400, "car": 0.600, "avg": 0.500}),
-            Row("DRC (indep.)", None, {"aeroplane": 0.420, "car": 0.670, "avg": 0.545}),
-            Row("CMR (indep.)", None, {"aeroplane": 0.460, "car": 0.640, "avg": 0.550}),
-            Row("IMR (indep.)", None, {"aeroplane": 0.440, "car": 0.660, "avg": 0.550}),
-            Row("U-CMR (indep.)", None, {"aeroplane": None, "car": 0.646, "avg": None}),
-            Row("Ours, N meanshapes (indep.)", "aeroplane_n8+car_n10",
-                {"aeroplane": 0.460, "car": 0.684, "avg": 0.572}),
-            Row("Ours, 2 meanshapes (joint)", "aerocar_n2_maskrcnn",
-                {"aeroplane": 0.448, "car": 0.686, "avg": 0.567}),
+            published("CSDM (indep.)", aeroplane=0.400, car=0.600, avg=0.500),
+            published("DRC (indep.)", aeroplane=0.420, car=0.670, avg=0.545),
+            published("CMR (indep.)", aeroplane=0.460, car=0.640, avg=0.550),
+            published("IMR (indep.)", aeroplane=0.440, car=0.660, avg=0.550),
+            published("U-CMR (indep.)", car=0.646),
+            ours(
+                "Ours, N meanshapes (indep.)",
+                "aeroplane_n8",
+                "car_n10",
+                aeroplane=0.460,
+                car=0.684,
+                avg=0.572,
+            ),
+            ours(
+                "Ours, 2 meanshapes (joint)",
+                "aerocar_n2_maskrcnn",
+                aeroplane=0.448,
+                car=0.686,
+                avg=0.567,
+            ),
         ),
+        per_class=IOU3D,
     ),
     TableSpec(
         "table3_cub",
         "Mask IoU and texture metrics on CUB (1 or 14 meanshapes).",
         _TEX,
         (
-            Row("CMR", None, _pt(0.706, 0.734, 0.718, 0.063, 290.32)),
-            Row("DIB-R", None, _pt(None, 0.757, None, None, None)),
-            Row("U-CMR", None, _pt(0.637, None, 0.689, 0.077, 190.35)),
-            Row("Ours, 1 meanshape", "cub_n1", _pt(0.658, 0.721, 0.717, 0.064, 227.24)),
-            Row("Ours, 14 meanshapes", "cub_n14", _pt(0.642, 0.723, 0.715, 0.065, 231.95)),
+            published(
+                "CMR", mask_pred=0.706, mask_gt=0.734, ssim=0.718, l1=0.063, fid=290.32
+            ),
+            published("DIB-R", mask_gt=0.757),
+            published("U-CMR", mask_pred=0.637, ssim=0.689, l1=0.077, fid=190.35),
+            ours(
+                "Ours, 1 meanshape",
+                "cub_n1",
+                mask_pred=0.658,
+                mask_gt=0.721,
+                ssim=0.717,
+                l1=0.064,
+                fid=227.24,
+            ),
+            ours(
+                "Ours, 14 meanshapes",
+                "cub_n14",
+                mask_pred=0.642,
+                mask_gt=0.723,
+                ssim=0.715,
+                l1=0.065,
+                fid=231.95,
+            ),
         ),
     ),
     TableSpec(
         "table4_meanshapes",
         "1 vs N meanshapes on Pascal3D+ (PointRend masks).",
-        (IOU3D, IOU3D_SOLID) + _TEX,
+        _ALL,
         (
-            Row("aeroplane, car / 1", "aerocar_n1", _p(0.532, 0.592, 0.689, 0.736, 0.066, 365.01)),
-            Row("aeroplane, car / 2", "aerocar_n2", _p(0.552, 0.671, 0.702, 0.737, 0.062, 344.80)),
-            Row("bicycle, bus, car, motorbike / 1", "auto4_n1",
-                _p(0.517, 0.665, 0.751, 0.601, 0.100, 390.41)),
-            Row("bicycle, bus, car, motorbike / 4", "auto4_n4",
-                _p(0.543, 0.711, 0.759, 0.607, 0.094, 380.15)),
-            Row("12 classes / 1", "all12_n1", _p(0.409, 0.602, 0.670, 0.660, 0.088, 357.51)),
-            Row("12 classes / 12", "all12_n12", _p(0.425, 0.620, 0.685, 0.665, 0.086, 345.90)),
+            ours(
+                "aeroplane, car / 1",
+                "aerocar_n1",
+                iou3d=0.532,
+                mask_pred=0.592,
+                mask_gt=0.689,
+                ssim=0.736,
+                l1=0.066,
+                fid=365.01,
+            ),
+            ours(
+                "aeroplane, car / 2",
+                "aerocar_n2",
+                iou3d=0.552,
+                mask_pred=0.671,
+                mask_gt=0.702,
+                ssim=0.737,
+                l1=0.062,
+                fid=344.80,
+            ),
+            ours(
+                "bicycle, bus, car, motorbike / 1",
+                "auto4_n1",
+                iou3d=0.517,
+                mask_pred=0.665,
+                mask_gt=0.751,
+                ssim=0.601,
+                l1=0.100,
+                fid=390.41,
+            ),
+            ours(
+                "bicycle, bus, car, motorbike / 4",
+                "auto4_n4",
+                iou3d=0.543,
+                mask_pred=0.711,
+                mask_gt=0.759,
+                ssim=0.607,
+                l1=0.094,
+                fid=380.15,
+            ),
+            ours(
+                "12 classes / 1",
+                "all12_n1",
+                iou3d=0.409,
+                mask_pred=0.602,
+                mask_gt=0.670,
+                ssim=0.660,
+                l1=0.088,
+                fid=357.51,
+            ),
+            ours(
+                "12 classes / 12",
+                "all12_n12",
+                iou3d=0.425,
+                mask_pred=0.620,
+                mask_gt=0.685,
+                ssim=0.665,
+                l1=0.086,
+                fid=345.90,
+            ),
         ),
     ),
     TableSpec(
@@ -115,39 +233,131 @@ TABLES: tuple[TableSpec, ...] = (
         "Subdivision levels 3, 4 and 3->4 (4 automotive classes, 4 meanshapes).",
         _TEX + (IOU3D, IOU3D_SOLID),
         (
-            Row("3", "auto4_n4_l3", _pt(0.701, 0.759, 0.600, 0.096, 395.96)),
-            Row("4", "auto4_n4_l4", _pt(0.685, 0.756, 0.593, 0.101, 385.68)),
-            Row("3 -> 4", "auto4_n4", _pt(0.711, 0.759, 0.607, 0.094, 380.15)),
+            ours(
+                "3",
+                "auto4_n4_l3",
+                mask_pred=0.701,
+                mask_gt=0.759,
+                ssim=0.600,
+                l1=0.096,
+                fid=395.96,
+            ),
+            ours(
+                "4",
+                "auto4_n4_l4",
+                mask_pred=0.685,
+                mask_gt=0.756,
+                ssim=0.593,
+                l1=0.101,
+                fid=385.68,
+            ),
+            ours(
+                "3 -> 4",
+                "auto4_n4",
+                mask_pred=0.711,
+                mask_gt=0.759,
+                ssim=0.607,
+                l1=0.094,
+                fid=380.15,
+            ),
         ),
     ),
     TableSpec(
         "supp_masks",
         "Mask R-CNN vs PointRend training masks (Pascal3D+).",
-        (IOU3D, IOU3D_SOLID) + _TEX,
+        _ALL,
         (
-            Row("aeroplane, car / Mask R-CNN / 2", "aerocar_n2_maskrcnn",
-                _p(0.556, 0.648, 0.699, 0.739, 0.064, 350.12)),
-            Row("aeroplane, car / PointRend / 2", "aerocar_n2",
-                _p(0.552, 0.671, 0.702, 0.737, 0.062, 344.80)),
-            Row("4 automotive / Mask R-CNN / 4", "auto4_n4_maskrcnn",
-                _p(0.530, 0.677, 0.756, 0.605, 0.098, 390.55)),
-            Row("4 automotive / PointRend / 4", "auto4_n4",
-                _p(0.543, 0.711, 0.759, 0.607, 0.094, 380.15)),
+            ours(
+                "aeroplane, car / Mask R-CNN / 2",
+                "aerocar_n2_maskrcnn",
+                iou3d=0.556,
+                mask_pred=0.648,
+                mask_gt=0.699,
+                ssim=0.739,
+                l1=0.064,
+                fid=350.12,
+            ),
+            ours(
+                "aeroplane, car / PointRend / 2",
+                "aerocar_n2",
+                iou3d=0.552,
+                mask_pred=0.671,
+                mask_gt=0.702,
+                ssim=0.737,
+                l1=0.062,
+                fid=344.80,
+            ),
+            ours(
+                "4 automotive / Mask R-CNN / 4",
+                "auto4_n4_maskrcnn",
+                iou3d=0.530,
+                mask_pred=0.677,
+                mask_gt=0.756,
+                ssim=0.605,
+                l1=0.098,
+                fid=390.55,
+            ),
+            ours(
+                "4 automotive / PointRend / 4",
+                "auto4_n4",
+                iou3d=0.543,
+                mask_pred=0.711,
+                mask_gt=0.759,
+                ssim=0.607,
+                l1=0.094,
+                fid=380.15,
+            ),
         ),
     ),
     TableSpec(
         "supp_pretrain_p3d",
         "ResNet-18 encoder with or without ImageNet pre-training (Pascal3D+, PointRend masks).",
-        (IOU3D, IOU3D_SOLID) + _TEX,
+        _ALL,
         (
-            Row("aeroplane, car / ImageNet / 2", "aerocar_n2",
-                _p(0.550, 0.639, 0.700, 0.732, 0.066, 353.61), needs_pretrained=True),
-            Row("aeroplane, car / scratch / 2", "aerocar_n2_scratch",
-                _p(0.541, 0.599, 0.675, 0.728, 0.069, 357.47), needs_pretrained=False),
-            Row("4 automotive / ImageNet / 4", "auto4_n4",
-                _p(0.543, 0.711, 0.759, 0.607, 0.094, 380.15), needs_pretrained=True),
-            Row("4 automotive / scratch / 4", "auto4_n4_scratch",
-                _p(0.534, 0.632, 0.727, 0.580, 0.111, 392.71), needs_pretrained=False),
+            ours(
+                "aeroplane, car / ImageNet / 2",
+                "aerocar_n2",
+                needs_pretrained=True,
+                iou3d=0.550,
+                mask_pred=0.639,
+                mask_gt=0.700,
+                ssim=0.732,
+                l1=0.066,
+                fid=353.61,
+            ),
+            ours(
+                "aeroplane, car / scratch / 2",
+                "aerocar_n2_scratch",
+                needs_pretrained=False,
+                iou3d=0.541,
+                mask_pred=0.599,
+                mask_gt=0.675,
+                ssim=0.728,
+                l1=0.069,
+                fid=357.47,
+            ),
+            ours(
+                "4 automotive / ImageNet / 4",
+                "auto4_n4",
+                needs_pretrained=True,
+                iou3d=0.543,
+                mask_pred=0.711,
+                mask_gt=0.759,
+                ssim=0.607,
+                l1=0.094,
+                fid=380.15,
+            ),
+            ours(
+                "4 automotive / scratch / 4",
+                "auto4_n4_scratch",
+                needs_pretrained=False,
+                iou3d=0.534,
+                mask_pred=0.632,
+                mask_gt=0.727,
+                ssim=0.580,
+                l1=0.111,
+                fid=392.71,
+            ),
         ),
     ),
     TableSpec(
@@ -155,10 +365,26 @@ TABLES: tuple[TableSpec, ...] = (
         "ResNet-18 encoder with or without ImageNet pre-training (CUB, 14 meanshapes).",
         _TEX,
         (
-            Row("ImageNet", "cub_n14", _pt(0.642, 0.723, 0.715, 0.065, 231.95),
-                needs_pretrained=True),
-            Row("scratch", "cub_n14_scratch", _pt(0.563, 0.699, 0.693, 0.077, 259.36),
-                needs_pretrained=False),
+            ours(
+                "ImageNet",
+                "cub_n14",
+                needs_pretrained=True,
+                mask_pred=0.642,
+                mask_gt=0.723,
+                ssim=0.715,
+                l1=0.065,
+                fid=231.95,
+            ),
+            ours(
+                "scratch",
+                "cub_n14_scratch",
+                needs_pretrained=False,
+                mask_pred=0.563,
+                mask_gt=0.699,
+                ssim=0.693,
+                l1=0.077,
+                fid=259.36,
+            ),
         ),
     ),
     TableSpec(
@@ -166,22 +392,62 @@ TABLES: tuple[TableSpec, ...] = (
         "Number of meanshapes on CUB (1, 10, 14, 18).",
         _TEX,
         (
-            Row("1", "cub_n1", _pt(0.658, 0.721, 0.717, 0.064, 227.24)),
-            Row("10", "cub_n10", _pt(0.657, 0.721, 0.720, 0.063, 232.84)),
-            Row("14", "cub_n14", _pt(0.642, 0.723, 0.715, 0.065, 231.95)),
-            Row("18", "cub_n18", _pt(0.648, 0.724, 0.715, 0.065, 228.24)),
+            ours(
+                "1",
+                "cub_n1",
+                mask_pred=0.658,
+                mask_gt=0.721,
+                ssim=0.717,
+                l1=0.064,
+                fid=227.24,
+            ),
+            ours(
+                "10",
+                "cub_n10",
+                mask_pred=0.657,
+                mask_gt=0.721,
+                ssim=0.720,
+                l1=0.063,
+                fid=232.84,
+            ),
+            ours(
+                "14",
+                "cub_n14",
+                mask_pred=0.642,
+                mask_gt=0.723,
+                ssim=0.715,
+                l1=0.065,
+                fid=231.95,
+            ),
+            ours(
+                "18",
+                "cub_n18",
+                mask_pred=0.648,
+                mask_gt=0.724,
+                ssim=0.715,
+                l1=0.065,
+                fid=228.24,
+            ),
         ),
     ),
     TableSpec(
         "supp_classification",
         "Unsupervised shape selection as a category classifier (argmax meanshape).",
-        ("cls_acc_majority", "cls_acc_hungarian", "cls_acc_merged", "cls_acc_mask_fit",
-         "selection_is_best_fit"),
         (
-            Row("aeroplane, car / 2", "aerocar_n2", {"cls_acc_majority": 0.9882}),
-            Row("4 automotive / 4 (bicycle+motorbike merged in paper)", "auto4_n4",
-                {"cls_acc_merged": 0.9345}),
-            Row("12 classes / 12", "all12_n12", {}),
+            "cls_acc_majority",
+            "cls_acc_hungarian",
+            "cls_acc_merged",
+            "cls_acc_mask_fit",
+            "selection_is_best_fit",
+        ),
+        (
+            ours("aeroplane, car / 2", "aerocar_n2", cls_acc_majority=0.9882),
+            ours(
+                "4 automotive / 4 (bicycle+motorbike merged in paper)",
+                "auto4_n4",
+                cls_acc_merged=0.9345,
+            ),
+            ours("12 classes / 12", "all12_n12"),
         ),
     ),
 )
