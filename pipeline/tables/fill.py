@@ -7,6 +7,7 @@ from dataclasses import dataclass, field
 from typing import NamedTuple
 
 from pipeline.config import Params
+from pipeline.settings import pretrained_twin
 from pipeline.tables.specs import (
     AVG,
     FID,
@@ -70,40 +71,36 @@ def _class_metric(m: dict, key: str, cls: str) -> Cell:
     return Cell(v) if v is not None else Cell(reason="no 3D ground truth")
 
 
-def _not_run_reason(setting: str, params: Params, metrics: dict[str, dict]) -> str:
+def _not_run_reason(setting: str, params: Params) -> str:
     if setting not in params.settings:
         return "setting missing from params.yaml"
     return "metrics missing (stage not run)"
 
 
 def _row_metrics(
-    name: str, needs_pretrained: bool | None, params: Params, metrics: dict[str, dict]
+    name: str, needs_pretrained: bool, params: Params, metrics: dict[str, dict]
 ) -> tuple[dict | None, str, str]:
-    """Metrics dict of a row's setting (or None + reason) and a note about the run used."""
-    weights_given = params.model.imagenet_weights is not None
-    if needs_pretrained is True and not weights_given:
+    """Metrics dict of a row's setting (or None + reason) and a note about the run used.
+
+    An alias (``alias_of`` in its metrics) shows its twin's run; a setting without
+    metrics shows its pretrained twin's run if that one trained from scratch.
+    """
+    if needs_pretrained and params.model.imagenet_weights is None:
         return None, "not run: no ImageNet weights (model.imagenet_weights)", ""
     if name in metrics and "alias_of" in metrics[name]:
         twin = metrics[name]["alias_of"]
         if twin in metrics and "alias_of" not in metrics[twin]:
-            return (
-                metrics[twin],
-                "",
-                f"{name}: same run as {twin} ({metrics[name].get('reason', '')})",
-            )
+            note = f"{name}: same run as {twin} ({metrics[name].get('reason', '')})"
+            return metrics[twin], "", note
         return None, f"not run: alias of {twin}, whose metrics are missing", ""
     if name in metrics:
         return metrics[name], "", ""
-    if needs_pretrained is False and name.endswith("_scratch"):
-        twin = name.removesuffix("_scratch")
-        m = metrics.get(twin)
-        if m is not None and not m.get("pretrained_used", False):
-            return (
-                m,
-                "",
-                f"{name}: same run as {twin} (no ImageNet weights, so it trained from scratch)",
-            )
-    return None, "not run: " + _not_run_reason(name, params, metrics), ""
+    twin = pretrained_twin(name, params) if name in params.settings else None
+    m = metrics.get(twin) if twin is not None else None
+    if m is not None and not m.get("pretrained_used", False):
+        note = f"{name}: same run as {twin} (no ImageNet weights, so it trained from scratch)"
+        return m, "", note
+    return None, "not run: " + _not_run_reason(name, params), ""
 
 
 def build_table(

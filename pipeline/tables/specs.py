@@ -39,13 +39,14 @@ class Row:
         settings: the settings whose metrics fill the row (one per class group in a
             per-class table); empty for a published competitor.
         paper: the paper's number per column key (missing: not reported).
-        needs_pretrained: True/False: the row is about pre-training.
+        needs_pretrained: the row shows the ImageNet-initialised encoder, so it is
+            not run without ``model.imagenet_weights``.
     """
 
     label: str
     settings: tuple[str, ...] = ()
     paper: dict[str, float] = field(default_factory=dict)
-    needs_pretrained: bool | None = None
+    needs_pretrained: bool = False
 
 
 @dataclass(frozen=True)
@@ -96,7 +97,7 @@ def published(label: str, **paper: float) -> Row:
 
 
 def ours(
-    label: str, *settings: str, needs_pretrained: bool | None = None, **paper: float
+    label: str, *settings: str, needs_pretrained: bool = False, **paper: float
 ) -> Row:
     """A row filled from our run(s) of ``settings``, beside the paper's numbers."""
     return Row(label, settings, _paper(paper), needs_pretrained)
@@ -328,7 +329,6 @@ TABLES: tuple[TableSpec, ...] = (
             ours(
                 "aeroplane, car / scratch / 2",
                 "aerocar_n2_scratch",
-                needs_pretrained=False,
                 iou3d=0.541,
                 mask_pred=0.599,
                 mask_gt=0.675,
@@ -350,7 +350,6 @@ TABLES: tuple[TableSpec, ...] = (
             ours(
                 "4 automotive / scratch / 4",
                 "auto4_n4_scratch",
-                needs_pretrained=False,
                 iou3d=0.534,
                 mask_pred=0.632,
                 mask_gt=0.727,
@@ -378,7 +377,6 @@ TABLES: tuple[TableSpec, ...] = (
             ours(
                 "scratch",
                 "cub_n14_scratch",
-                needs_pretrained=False,
                 mask_pred=0.563,
                 mask_gt=0.699,
                 ssim=0.693,

@@ -1,11 +1,12 @@
 """Tables filled from fake per-setting metrics: every cell has a number or a reason."""
 
+import dataclasses
 from pathlib import Path
 
-from pipeline.config import load_params
-from pipeline.tables.fill import build_tables
+from pipeline.config import Setting, load_params
+from pipeline.tables.fill import build_table, build_tables
 from pipeline.tables.render import empty_cells, to_csv, to_latex, to_markdown
-from pipeline.tables.specs import IOU3D
+from pipeline.tables.specs import AVG, IOU3D, SSIM, TableSpec, ours
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -52,3 +53,50 @@ def test_missing_metrics_give_reasons():
     t4 = next(t for t in tables if t.name == "table4_meanshapes")
     assert "not run" in t4.rows[0][2]
 
+
+
+def _bird(**kw):
+    return Setting(**{"dataset": "cub", "classes": ("bird",), "meanshapes": 14, "masks": "gt", **kw})
+
+
+def _only(params, spec, metrics):
+    return build_table(spec, metrics, params, "synthetic benchmark")
+
+
+def test_a_scratch_row_reuses_its_twin_by_the_registry_not_by_name():
+    base = load_params(ROOT / "params.yaml")
+    spec = TableSpec("t", "c", (SSIM,), (ours("scratch", "from_nothing"),))
+    m = {"birds": {SSIM: 0.7, "pretrained_used": False}}
+    twins = dataclasses.replace(
+        base, settings={"birds": _bird(), "from_nothing": _bird(pretrained=False)}
+    )
+    t = _only(twins, spec, m)
+    assert t.rows[0][2] == "0.700"
+    assert t.notes == ["from_nothing: same run as birds (no ImageNet weights, so it trained from scratch)"]
+    # a `_scratch` name is not enough: this one differs in meanshapes
+    spec = TableSpec("t", "c", (SSIM,), (ours("scratch", "birds_scratch"),))
+    other = dataclasses.replace(
+        base, settings={"birds": _bird(), "birds_scratch": _bird(pretrained=False, meanshapes=1)}
+    )
+    t = _only(other, spec, m)
+    assert t.rows[0][2] == "not run: metrics missing (stage not run)" and not t.notes
+    # nor is a twin whose run used ImageNet weights
+    t = _only(twins, TableSpec("t", "c", (SSIM,), (ours("s", "from_nothing"),)),
+              {"birds": {SSIM: 0.7, "pretrained_used": True}})
+    assert t.rows[0][2].startswith("not run")
+
+
+def test_per_class_columns_come_from_the_setting_that_trained_the_class():
+    base = load_params(ROOT / "params.yaml")
+    car = Setting(dataset="p3d", classes=("car",), meanshapes=1)
+    plane = Setting(dataset="p3d", classes=("aeroplane",), meanshapes=1)
+    params = dataclasses.replace(base, settings={"p": plane, "c": car})
+    spec = TableSpec("t", "c", ("aeroplane", "car", AVG), (ours("r", "p", "c"),), per_class=IOU3D)
+    m = {"p": {"per_class": {"aeroplane": {IOU3D: 0.4}}}, "c": {"per_class": {"car": {IOU3D: 0.6}}}}
+    assert _only(params, spec, m).rows[0][2:7:2] == ["0.400", "0.600", "0.500"]
+    cells = _only(params, spec, {"p": m["p"]}).rows[0][2:7:2]
+    assert cells == ["0.400"] + ["not run: metrics missing (stage not run)"] * 2
+    # a setting missing from params.yaml: its reason where no known setting has the class
+    params = dataclasses.replace(base, settings={"c": car})
+    cells = _only(params, spec, {"c": m["c"]}).rows[0][2:7:2]
+    assert cells == ["not run: setting missing from params.yaml", "0.600"] + cells[:1]
