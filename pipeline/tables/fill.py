@@ -15,6 +15,7 @@ from pipeline.tables.specs import (
     IOU3D_SOLID,
     METRIC_LABELS,
     PERF_PAPER,
+    PERF_SETTINGS,
     TABLE1,
     TABLES,
     TableSpec,
@@ -250,7 +251,7 @@ def _perf_table(metrics: dict[str, dict], label: str) -> FilledTable:
         for m, p, g, t in PERF_PAPER
     ]
     notes = []
-    for name in ("auto4_n4", "aerocar_n2", "cub_n1"):
+    for name in PERF_SETTINGS:
         m = metrics.get(name)
         if m and "perf" in m:
             p = m["perf"]

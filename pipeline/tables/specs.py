@@ -7,6 +7,7 @@ published competitor, with the paper's numbers).
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 # Metric keys written by pipeline.evaluate (reports/metrics/<setting>.json).
 IOU3D = "iou3d_surface"  # DRC protocol: surface voxelisation + hole filling
@@ -468,4 +469,43 @@ PERF_PAPER = (
     ("CMR", 84.25, 2.28, "3.56 +- 0.14"),
     ("U-CMR", 19.89, 3.38, "5.10 +- 2.91"),
     ("Ours (paper, GTX 1080 Ti)", 20.10, 3.74, "4.43 +- 0.19"),
+)
+
+# Our runs whose measured size and speed the performance table shows: the first that
+# has them.
+PERF_SETTINGS = ("auto4_n4", "aerocar_n2", "cub_n1")
+
+
+class MeanshapeClaim(NamedTuple):
+    """The paper's claim that N meanshapes beat 1 (Table 4), for one class group."""
+
+    group: str  # e.g. "2 classes"
+    one: str  # the 1-meanshape setting
+    many: str  # the N-meanshape setting
+
+
+class SelectionClaim(NamedTuple):
+    """The claim that shape selection, as a classifier, reaches an accuracy."""
+
+    claim: str
+    setting: str
+    at_least: float  # majority-mapping accuracy
+
+
+class SubdivisionClaim(NamedTuple):
+    """The claim that subdivision 3->4 beats fixed level 3 and level 4 (Table 5)."""
+
+    fixed3: str
+    fixed4: str
+    dynamic: str
+
+
+MEANSHAPE_CLAIMS = (
+    MeanshapeClaim("2 classes", one="aerocar_n1", many="aerocar_n2"),
+    MeanshapeClaim("4 classes", one="auto4_n1", many="auto4_n4"),
+    MeanshapeClaim("12 classes", one="all12_n1", many="all12_n12"),
+)
+SELECTION_CLAIM = SelectionClaim("2-class shape selection accuracy", "aerocar_n2", 0.95)
+SUBDIVISION_CLAIM = SubdivisionClaim(
+    fixed3="auto4_n4_l3", fixed4="auto4_n4_l4", dynamic="auto4_n4"
 )

@@ -1,7 +1,23 @@
 """The table specs against the settings registry."""
 
-from pipeline.settings import PAPER_TABLES
-from pipeline.tables.specs import AVG, IOU3D, MASK_PRED, TABLES, ours, published
+from pathlib import Path
+
+from pipeline.config import load_params
+from pipeline.settings import PAPER_TABLES, tables_of
+from pipeline.tables.specs import (
+    AVG,
+    IOU3D,
+    MASK_PRED,
+    MEANSHAPE_CLAIMS,
+    PERF_SETTINGS,
+    SELECTION_CLAIM,
+    SUBDIVISION_CLAIM,
+    TABLES,
+    ours,
+    published,
+)
+
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def test_specs_show_the_settings_the_registry_lists():
@@ -24,3 +40,13 @@ def test_per_class_tables_end_with_the_average():
             assert spec.columns[-1] == AVG and AVG not in spec.columns[:-1], spec.name
         else:
             assert AVG not in spec.columns, spec.name
+
+
+def test_claims_and_performance_name_settings_of_params_yaml():
+    settings = load_params(ROOT / "params.yaml").settings
+    named = [*PERF_SETTINGS, SELECTION_CLAIM.setting, *SUBDIVISION_CLAIM]
+    named += [s for c in MEANSHAPE_CLAIMS for s in (c.one, c.many)]
+    for name in named:
+        assert name in settings and tables_of(name), name
+    for c in MEANSHAPE_CLAIMS:
+        assert settings[c.one].meanshapes == 1 < settings[c.many].meanshapes, c
