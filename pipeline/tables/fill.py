@@ -2,18 +2,21 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 from typing import NamedTuple
 
-from pipeline.config import Params
+from pipeline.config import DATASETS, LossWeights, Params
 from pipeline.settings import pretrained_twin
 from pipeline.tables.specs import (
     AVG,
+    DATASET_LABELS,
     FID,
     IOU3D,
     IOU3D_SOLID,
     METRIC_LABELS,
+    PAPER_LOSS_WEIGHTS,
     PERF_PAPER,
     PERF_SETTINGS,
     TABLE1,
@@ -200,27 +203,16 @@ def _table1() -> FilledTable:
 
 
 def _loss_table(params: Params) -> FilledTable:
-    keys = (
-        "mask",
-        "smooth_shape",
-        "smooth_deform",
-        "deform",
-        "pose",
-        "pose_reg",
-        "color",
-        "style",
-        "percept",
-    )
-    header = ["Dataset"] + [f"lambda{i + 1} {k}" for i, k in enumerate(keys)]
-    paper = {
-        "p3d": (100.0, 6.0, 1.8, 0.05, 20.0, 2.0, 0.03, 0.05, 0.8),
-        "cub": (20.0, 1.2, 0.18, 0.005, 2.0, 0.1, 0.12, 0.02, 3.2),
-    }
+    terms = [f.name for f in dataclasses.fields(LossWeights)]
+    header = ["Dataset"] + [f"lambda{i + 1} {k}" for i, k in enumerate(terms)]
     rows = []
-    for ds, name in (("p3d", "Pascal3D+"), ("cub", "CUB")):
-        w = params.loss_weights(ds)
-        rows.append([f"{name} (params.yaml)"] + [f"{getattr(w, k):g}" for k in keys])
-        rows.append([f"{name} (paper)"] + [f"{v:g}" for v in paper[ds]])
+    for ds in DATASETS:
+        ours, paper = params.loss_weights(ds), PAPER_LOSS_WEIGHTS[ds]
+        name = DATASET_LABELS[ds]
+        rows.append(
+            [f"{name} (params.yaml)"] + [f"{getattr(ours, k):g}" for k in terms]
+        )
+        rows.append([f"{name} (paper)"] + [f"{getattr(paper, k):g}" for k in terms])
     notes = [
         "The official README uses pose_reg 0.1 and style 0.005 for Pascal3D+ (paper: 2.0 and 0.05).",
     ]

@@ -9,6 +9,8 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import NamedTuple
 
+from pipeline.config import LossWeights
+
 # Metric keys written by pipeline.evaluate (reports/metrics/<setting>.json).
 IOU3D = "iou3d_surface"  # DRC protocol: surface voxelisation + hole filling
 IOU3D_SOLID = "iou3d_solid"  # voxel centres inside (winding number)
@@ -470,6 +472,34 @@ PERF_PAPER = (
     ("U-CMR", 19.89, 3.38, "5.10 +- 2.91"),
     ("Ours (paper, GTX 1080 Ti)", 20.10, 3.74, "4.43 +- 0.19"),
 )
+
+DATASET_LABELS = {"p3d": "Pascal3D+", "cub": "CUB"}  # per config.DATASETS
+
+# The supplementary table "Loss weights" (lambda_1 .. lambda_9).
+PAPER_LOSS_WEIGHTS = {
+    "p3d": LossWeights(
+        mask=100.0,
+        smooth_shape=6.0,
+        smooth_deform=1.8,
+        deform=0.05,
+        pose=20.0,
+        pose_reg=2.0,
+        color=0.03,
+        style=0.05,
+        percept=0.8,
+    ),
+    "cub": LossWeights(
+        mask=20.0,
+        smooth_shape=1.2,
+        smooth_deform=0.18,
+        deform=0.005,
+        pose=2.0,
+        pose_reg=0.1,
+        color=0.12,
+        style=0.02,
+        percept=3.2,
+    ),
+}
 
 # Our runs whose measured size and speed the performance table shows: the first that
 # has them.

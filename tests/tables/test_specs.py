@@ -2,13 +2,15 @@
 
 from pathlib import Path
 
-from pipeline.config import load_params
+from pipeline.config import DATASETS, load_params
 from pipeline.settings import PAPER_TABLES, tables_of
 from pipeline.tables.specs import (
     AVG,
+    DATASET_LABELS,
     IOU3D,
     MASK_PRED,
     MEANSHAPE_CLAIMS,
+    PAPER_LOSS_WEIGHTS,
     PERF_SETTINGS,
     SELECTION_CLAIM,
     SUBDIVISION_CLAIM,
@@ -50,3 +52,7 @@ def test_claims_and_performance_name_settings_of_params_yaml():
         assert name in settings and tables_of(name), name
     for c in MEANSHAPE_CLAIMS:
         assert settings[c.one].meanshapes == 1 < settings[c.many].meanshapes, c
+
+
+def test_loss_weights_and_labels_cover_every_dataset():
+    assert set(DATASET_LABELS) == set(DATASETS) == set(PAPER_LOSS_WEIGHTS)
