@@ -22,7 +22,15 @@ def to_markdown(t: FilledTable) -> str:
 
 
 def _tex_escape(s: str) -> str:
-    for a, b in (("\\", r"\textbackslash{}"), ("&", r"\&"), ("%", r"\%"), ("_", r"\_"), ("#", r"\#"), ("->", r"$\rightarrow$"), ("+-", r"$\pm$")):
+    for a, b in (
+        ("\\", r"\textbackslash{}"),
+        ("&", r"\&"),
+        ("%", r"\%"),
+        ("_", r"\_"),
+        ("#", r"\#"),
+        ("->", r"$\rightarrow$"),
+        ("+-", r"$\pm$"),
+    ):
         s = s.replace(a, b)
     return s
 
@@ -30,12 +38,24 @@ def _tex_escape(s: str) -> str:
 def to_latex(t: FilledTable) -> str:
     """A LaTeX ``table`` with ``tabular``."""
     cols = "l" + "c" * (len(t.header) - 1)
-    lines = [r"\begin{table}[t]", r"\centering", r"\resizebox{\linewidth}{!}{", rf"\begin{{tabular}}{{{cols}}}", r"\hline"]
+    lines = [
+        r"\begin{table}[t]",
+        r"\centering",
+        r"\resizebox{\linewidth}{!}{",
+        rf"\begin{{tabular}}{{{cols}}}",
+        r"\hline",
+    ]
     lines.append(" & ".join(_tex_escape(h) for h in t.header) + r" \\")
     lines.append(r"\hline")
     for r in t.rows:
         lines.append(" & ".join(_tex_escape(c) for c in r) + r" \\")
-    lines += [r"\hline", r"\end{tabular}}", rf"\caption{{{_tex_escape(t.caption)}}}", rf"\label{{tab:{t.name}}}", r"\end{table}"]
+    lines += [
+        r"\hline",
+        r"\end{tabular}}",
+        rf"\caption{{{_tex_escape(t.caption)}}}",
+        rf"\label{{tab:{t.name}}}",
+        r"\end{table}",
+    ]
     return "\n".join(lines) + "\n"
 
 
@@ -46,9 +66,3 @@ def to_csv(t: FilledTable) -> str:
     w.writerow(t.header)
     w.writerows(t.rows)
     return buf.getvalue()
-
-
-def empty_cells(t: FilledTable) -> list[tuple[int, int]]:
-    """Cells with neither a number nor a reason (must be none)."""
-    return [(i, j) for i, r in enumerate(t.rows) for j, c in enumerate(r) if c.strip() == ""
-            and t.name != "table1_methods"]

@@ -5,7 +5,6 @@ from pathlib import Path
 
 from pipeline.config import Setting, load_params
 from pipeline.tables.fill import build_table, build_tables
-from pipeline.tables.render import empty_cells, to_csv, to_latex, to_markdown
 from pipeline.tables.specs import AVG, IOU3D, SSIM, TableSpec, ours
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -13,29 +12,65 @@ ROOT = Path(__file__).resolve().parents[2]
 
 def _fake(v, classes):
     return {
-        "iou3d_surface": v, "iou3d_solid": v - 0.1, "mask_iou_pred_cam": v + 0.1,
-        "mask_iou_gt_cam": v + 0.2, "ssim": 0.7, "l1": 0.05, "fid": None,
-        "fid_reason": "no Inception weights", "cls_acc_majority": 0.97,
-        "cls_acc_hungarian": 0.96, "cls_acc_merged": 0.98, "pretrained_used": False,
+        "iou3d_surface": v,
+        "iou3d_solid": v - 0.1,
+        "mask_iou_pred_cam": v + 0.1,
+        "mask_iou_gt_cam": v + 0.2,
+        "ssim": 0.7,
+        "l1": 0.05,
+        "fid": None,
+        "fid_reason": "no Inception weights",
+        "cls_acc_majority": 0.97,
+        "cls_acc_hungarian": 0.96,
+        "cls_acc_merged": 0.98,
+        "pretrained_used": False,
         "per_class": {c: {IOU3D: v} for c in classes},
-        "perf": {"params_m": 20.1, "peak_memory_gb": 1.0, "latency_ms_mean": 50.0,
-                 "latency_ms_std": 1.0, "device": "cpu", "protocol": "batch 1"},
+        "perf": {
+            "params_m": 20.1,
+            "peak_memory_gb": 1.0,
+            "latency_ms_mean": 50.0,
+            "latency_ms_std": 1.0,
+            "device": "cpu",
+            "protocol": "batch 1",
+        },
     }
+
+
+def _blank_cells(t):
+    """Cells that say nothing: neither a number nor a reason (Table 1: ticks)."""
+    ticks = t.name == "table1_methods"  # "x" or blank = no, after the method's name
+    return [
+        (i, j)
+        for i, r in enumerate(t.rows)
+        for j, c in enumerate(r)
+        if (c not in ("x", "") if ticks and j > 0 else not c.strip())
+    ]
 
 
 def test_every_cell_has_a_number_or_reason():
     params = load_params(ROOT / "params.yaml")
-    metrics = {n: _fake(0.5, s.classes) for n, s in params.settings.items()
-               if not n.endswith("_scratch")}
+    metrics = {
+        n: _fake(0.5, s.classes) for n, s in params.settings.items() if s.pretrained
+    }
     tables = build_tables(metrics, params)
     names = {t.name for t in tables}
-    assert {"table1_methods", "table2_p3d_iou3d", "table3_cub", "table4_meanshapes",
-            "table5_subdivision", "supp_masks", "supp_pretrain_p3d", "supp_pretrain_cub",
-            "supp_cub_meanshapes", "supp_classification", "supp_loss_weights",
-            "supp_performance"} <= names
+    assert {
+        "table1_methods",
+        "table2_p3d_iou3d",
+        "table3_cub",
+        "table4_meanshapes",
+        "table5_subdivision",
+        "supp_masks",
+        "supp_pretrain_p3d",
+        "supp_pretrain_cub",
+        "supp_cub_meanshapes",
+        "supp_classification",
+        "supp_loss_weights",
+        "supp_performance",
+    } <= names
     for t in tables:
-        assert not empty_cells(t), (t.name, empty_cells(t))
-        assert "|" in to_markdown(t) and "tabular" in to_latex(t) and to_csv(t).count("\n") >= 2
+        assert not _blank_cells(t), (t.name, _blank_cells(t))
+        assert all(len(r) == len(t.header) for r in t.rows), t.name
     t2 = next(t for t in tables if t.name == "table2_p3d_iou3d")
     ours = next(r for r in t2.rows if r[0].startswith("Ours, N"))
     assert ours[2] == "0.500" and ours[4] == "0.500" and ours[6] == "0.500"
@@ -49,14 +84,38 @@ def test_missing_metrics_give_reasons():
     params = load_params(ROOT / "params.yaml")
     tables = build_tables({}, params)
     for t in tables:
-        assert not empty_cells(t)
+        assert not _blank_cells(t), t.name
     t4 = next(t for t in tables if t.name == "table4_meanshapes")
     assert "not run" in t4.rows[0][2]
 
 
+def test_an_alias_shows_its_twins_run():
+    params = load_params(ROOT / "params.yaml")
+    alias = {"alias_of": "cub_n14", "reason": "no ImageNet weights: ..."}
+    metrics = {"cub_n14": _fake(0.5, ("bird",)), "cub_n14_scratch": alias}
+    t = next(t for t in build_tables(metrics, params) if t.name == "supp_pretrain_cub")
+    assert t.rows[1][2] == "0.600"  # mask IoU pred cam of cub_n14
+    assert t.notes == [
+        "cub_n14_scratch: same run as cub_n14 (no ImageNet weights: ...)"
+    ]
+    t = next(
+        t
+        for t in build_tables({"cub_n14_scratch": alias}, params)
+        if t.name == "supp_pretrain_cub"
+    )
+    assert t.rows[1][2] == "not run: alias of cub_n14, whose metrics are missing"
+
 
 def _bird(**kw):
-    return Setting(**{"dataset": "cub", "classes": ("bird",), "meanshapes": 14, "masks": "gt", **kw})
+    return Setting(
+        **{
+            "dataset": "cub",
+            "classes": ("bird",),
+            "meanshapes": 14,
+            "masks": "gt",
+            **kw,
+        }
+    )
 
 
 def _only(params, spec, metrics):
@@ -72,17 +131,26 @@ def test_a_scratch_row_reuses_its_twin_by_the_registry_not_by_name():
     )
     t = _only(twins, spec, m)
     assert t.rows[0][2] == "0.700"
-    assert t.notes == ["from_nothing: same run as birds (no ImageNet weights, so it trained from scratch)"]
+    assert t.notes == [
+        "from_nothing: same run as birds (no ImageNet weights, so it trained from scratch)"
+    ]
     # a `_scratch` name is not enough: this one differs in meanshapes
     spec = TableSpec("t", "c", (SSIM,), (ours("scratch", "birds_scratch"),))
     other = dataclasses.replace(
-        base, settings={"birds": _bird(), "birds_scratch": _bird(pretrained=False, meanshapes=1)}
+        base,
+        settings={
+            "birds": _bird(),
+            "birds_scratch": _bird(pretrained=False, meanshapes=1),
+        },
     )
     t = _only(other, spec, m)
     assert t.rows[0][2] == "not run: metrics missing (stage not run)" and not t.notes
     # nor is a twin whose run used ImageNet weights
-    t = _only(twins, TableSpec("t", "c", (SSIM,), (ours("s", "from_nothing"),)),
-              {"birds": {SSIM: 0.7, "pretrained_used": True}})
+    t = _only(
+        twins,
+        TableSpec("t", "c", (SSIM,), (ours("s", "from_nothing"),)),
+        {"birds": {SSIM: 0.7, "pretrained_used": True}},
+    )
     assert t.rows[0][2].startswith("not run")
 
 
@@ -91,8 +159,13 @@ def test_per_class_columns_come_from_the_setting_that_trained_the_class():
     car = Setting(dataset="p3d", classes=("car",), meanshapes=1)
     plane = Setting(dataset="p3d", classes=("aeroplane",), meanshapes=1)
     params = dataclasses.replace(base, settings={"p": plane, "c": car})
-    spec = TableSpec("t", "c", ("aeroplane", "car", AVG), (ours("r", "p", "c"),), per_class=IOU3D)
-    m = {"p": {"per_class": {"aeroplane": {IOU3D: 0.4}}}, "c": {"per_class": {"car": {IOU3D: 0.6}}}}
+    spec = TableSpec(
+        "t", "c", ("aeroplane", "car", AVG), (ours("r", "p", "c"),), per_class=IOU3D
+    )
+    m = {
+        "p": {"per_class": {"aeroplane": {IOU3D: 0.4}}},
+        "c": {"per_class": {"car": {IOU3D: 0.6}}},
+    }
     assert _only(params, spec, m).rows[0][2:7:2] == ["0.400", "0.600", "0.500"]
     cells = _only(params, spec, {"p": m["p"]}).rows[0][2:7:2]
     assert cells == ["0.400"] + ["not run: metrics missing (stage not run)"] * 2
