@@ -2,7 +2,7 @@
 
 Usage: python -m stages.import_data p3d|cub
 Synthetic data: the generated collection is validated and linked in. Real data
-(``data.source: real``): the Pascal3D+ or CUB importer reads ``data.real.*``.
+(``data.source: real``): the dataset's importer (:data:`IMPORTERS`) reads ``data.real.*``.
 """
 
 from __future__ import annotations
@@ -11,12 +11,32 @@ import os
 import sys
 from pathlib import Path
 
+from pipeline.atomic import atomic_dir
+from pipeline.config import DataParams
 from pipeline.data.cub import import_cub
 from pipeline.data.io import DataError, read_manifest
-from pipeline.atomic import atomic_dir
 from pipeline.data.pascal3d import import_pascal3d
 from pipeline.data.schema import P3D_CLASSES, SPLITS
 from stages.common import DATA, params_or_exit
+
+
+def _cub(data: DataParams, out: Path) -> None:
+    images, annotations = data.real.cub_images, data.real.cub_annotations
+    if not (images and annotations):
+        raise SystemExit("error: data.real.cub_images / cub_annotations are not set")
+    import_cub(images, annotations, SPLITS, out, data.on_bad_record, progress=True)
+
+
+def _pascal3d(data: DataParams, out: Path) -> None:
+    root, bad = data.real.pascal_root, data.on_bad_record
+    if not root:
+        raise SystemExit("error: data.real.pascal_root is not set")
+    import_pascal3d(
+        root, P3D_CLASSES, "all", out, None, on_bad_record=bad, progress=True
+    )
+
+
+IMPORTERS = {"p3d": _pascal3d, "cub": _cub}  # one per config.DATASETS
 
 
 def _link_tree(src: Path, dst: Path) -> None:
@@ -33,25 +53,20 @@ def _link_tree(src: Path, dst: Path) -> None:
 
 
 def main(dataset: str) -> None:
+    if dataset not in IMPORTERS:
+        raise SystemExit(
+            f"error: unknown dataset {dataset!r}; known: {list(IMPORTERS)}"
+        )
     params = params_or_exit()
     out = DATA / "source" / dataset
-    real = params.data.real
     try:
         if params.data.source == "synthetic":
             src = DATA / "synth" / dataset
             read_manifest(src / "manifest.parquet")  # schema check, named errors
             with atomic_dir(out) as tmp:
                 _link_tree(src, tmp)
-        elif dataset == "cub":
-            if not (real.cub_images and real.cub_annotations):
-                raise SystemExit("error: data.real.cub_images / cub_annotations are not set")
-            import_cub(real.cub_images, real.cub_annotations, SPLITS, out,
-                       params.data.on_bad_record, progress=True)
         else:
-            if not real.pascal_root:
-                raise SystemExit("error: data.real.pascal_root is not set")
-            import_pascal3d(real.pascal_root, P3D_CLASSES, "all", out, None,
-                            on_bad_record=params.data.on_bad_record, progress=True)
+            IMPORTERS[dataset](params.data, out)
     except DataError as e:
         raise SystemExit(f"error: {e}") from None
 
