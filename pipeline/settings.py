@@ -159,6 +159,11 @@ def alias_of(name: str, params: Params) -> str | None:
     return pretrained_twin(name, params)
 
 
+def uses_imagenet(setting: Setting, params: Params) -> bool:
+    """Whether the setting's encoder starts from ImageNet weights (else from scratch)."""
+    return setting.pretrained and params.model.imagenet_weights is not None
+
+
 def write_alias(model_dir: Path, twin: str) -> None:
     """Record in a setting's model folder that it is an alias of ``twin``."""
     reason = f"no ImageNet weights: {twin} already trained from scratch with the same setting"

@@ -19,7 +19,7 @@ from pipeline.checkpoint import load_model
 from pipeline.data.loader import CropDataset
 from pipeline.evaluate import evaluate
 from pipeline.scalars import flat_numbers
-from pipeline.settings import experiment_of, mask_set, read_alias
+from pipeline.settings import experiment_of, mask_set, read_alias, uses_imagenet
 from stages.common import DATA, MODELS, REPORTS, params_or_exit
 from stages.tracking import stage_run
 
@@ -42,7 +42,7 @@ def main(name: str) -> None:
                       device=device, progress=lambda it: tqdm(it, desc=f"evaluate {name}"))
     m = result.metrics
     m["setting"] = name
-    m["pretrained_used"] = bool(setting.pretrained and params.model.imagenet_weights is not None)
+    m["pretrained_used"] = uses_imagenet(setting, params)
     m["percept_enabled"] = params.loss.vgg_weights is not None
     m["eval_seconds"] = time.perf_counter() - t0
     with atomic_dir(eval_dir) as tmp:

@@ -14,7 +14,7 @@ import torch
 from pipeline.atomic import write_json
 from pipeline.data.loader import CropDataset
 from pipeline.scalars import flat_numbers
-from pipeline.settings import alias_of, experiment_of, mask_set, tables_of, write_alias
+from pipeline.settings import alias_of, experiment_of, mask_set, tables_of, uses_imagenet, write_alias
 from pipeline.train import fit
 from stages.common import DATA, MODELS, REPORTS, params_or_exit
 from stages.tracking import stage_run
@@ -50,7 +50,7 @@ def main(name: str) -> None:
     tags = {"mcmr.setting": name, "mcmr.tables": ",".join(tables_of(name))}
     with stage_run(experiment_of(name), name, f"train@{name}", digest, tags=tags) as mlflow:
         mlflow.log_params({**params.flat(), **{f"setting.{k}": v for k, v in params.to_dict()["settings"][name].items()},
-                           "pretrained_used": params.model.imagenet_weights is not None and setting.pretrained,
+                           "pretrained_used": uses_imagenet(setting, params),
                            "percept_enabled": params.loss.vgg_weights is not None})
         result = fit(
             train_ds, val_ds, setting, params.model, params.loss_weights(setting.dataset), params.loss, tp,

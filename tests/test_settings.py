@@ -17,6 +17,7 @@ from pipeline.settings import (
     setting_experiment,
     split_mask_set,
     tables_of,
+    uses_imagenet,
     write_alias,
 )
 
@@ -154,3 +155,10 @@ def test_alias_record_round_trip(tmp_path):
         "alias_of": "cub_n14",
         "reason": "no ImageNet weights: cub_n14 already trained from scratch with the same setting",
     }
+
+
+def test_uses_imagenet_needs_the_flag_and_the_weights():
+    s = PARAMS.setting("cub_n14")
+    assert not uses_imagenet(s, PARAMS)
+    assert uses_imagenet(s, _with_weights(PARAMS))
+    assert not uses_imagenet(PARAMS.setting("cub_n14_scratch"), _with_weights(PARAMS))
