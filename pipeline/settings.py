@@ -6,8 +6,10 @@ other module asks this one about a setting:
 
 - the paper tables that show it (:data:`PAPER_TABLES`, :func:`tables_of`) and the
   MLflow experiment its runs are logged to (:func:`experiment_of`: that of the first
-  table showing it; ``pipeline/tables/specs.py`` holds the rows, a test keeps both
-  in step);
+  table showing it). ``pipeline/tables/specs.py`` holds the rows with the paper's
+  numbers and a test keeps both in step; the membership lives here, not derived from
+  the specs, so that train and evaluate (which name the experiment) do not depend on
+  the presentation code;
 - the mask set it trains and is evaluated on (:func:`mask_set`:
   ``<dataset>-<masks>``, the name of its ``data/masks/`` and ``data/preprocessed/``
   folders; :func:`split_mask_set` is the inverse);
@@ -15,7 +17,8 @@ other module asks this one about a setting:
   pretrained one in the whole record except that flag and the description. Without
   ImageNet weights both would train from scratch, so the unpretrained one is an alias
   (:func:`alias_of`): its train stage records ``alias.json`` (:func:`write_alias`)
-  instead of repeating the run, and later stages read it (:func:`read_alias`).
+  instead of repeating the run, and later stages read it (:func:`read_alias`);
+- whether its encoder starts from ImageNet weights (:func:`uses_imagenet`).
 """
 
 from __future__ import annotations
