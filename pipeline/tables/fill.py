@@ -1,0 +1,272 @@
+"""Filling the tables: every cell gets our number or the reason there is none."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+from typing import NamedTuple
+
+from pipeline.config import DATASETS, LossWeights, Params
+from pipeline.settings import pretrained_twin
+from pipeline.tables.specs import (
+    AVG,
+    DATASET_LABELS,
+    FID,
+    IOU3D,
+    IOU3D_SOLID,
+    METRIC_LABELS,
+    PAPER_LOSS_WEIGHTS,
+    PERF_PAPER,
+    PERF_SETTINGS,
+    TABLE1,
+    TABLES,
+    TableSpec,
+)
+
+
+@dataclass
+class Cell:
+    """A filled cell: a number, or a reason why there is none."""
+
+    value: float | None = None
+    reason: str = ""
+
+    def text(self, digits: int = 3) -> str:
+        if self.value is None:
+            return self.reason or "-"
+        if isinstance(self.value, float) and not math.isfinite(self.value):
+            return "nan"
+        return (
+            f"{self.value:.2f}" if abs(self.value) >= 10 else f"{self.value:.{digits}f}"
+        )
+
+
+@dataclass
+class FilledTable:
+    """Header and rows of strings, plus the caption and notes."""
+
+    name: str
+    caption: str
+    header: list[str]
+    rows: list[list[str]]
+    notes: list[str] = field(default_factory=list)
+
+
+class _Found(NamedTuple):
+    """The metrics one setting of a row contributes (None + reason when there are none)."""
+
+    setting: str
+    metrics: dict | None
+    reason: str
+
+
+def _metric(m: dict, key: str) -> Cell:
+    if key == FID and m.get(FID) is None:
+        return Cell(reason=m.get("fid_reason", "not computed"))
+    if key in (IOU3D, IOU3D_SOLID) and m.get(key) is None:
+        return Cell(reason=m.get("iou3d_reason", "no 3D ground truth"))
+    v = m.get(key)
+    return Cell(float(v)) if v is not None else Cell(reason="not computed")
+
+
+def _class_metric(m: dict, key: str, cls: str) -> Cell:
+    v = m.get("per_class", {}).get(cls, {}).get(key)
+    return Cell(v) if v is not None else Cell(reason="no 3D ground truth")
+
+
+def _not_run_reason(setting: str, params: Params) -> str:
+    if setting not in params.settings:
+        return "setting missing from params.yaml"
+    return "metrics missing (stage not run)"
+
+
+def _row_metrics(
+    name: str, needs_pretrained: bool, params: Params, metrics: dict[str, dict]
+) -> tuple[dict | None, str, str]:
+    """Metrics dict of a row's setting (or None + reason) and a note about the run used.
+
+    An alias (``alias_of`` in its metrics) shows its twin's run; a setting without
+    metrics shows its pretrained twin's run if that one trained from scratch.
+    """
+    if needs_pretrained and params.model.imagenet_weights is None:
+        return None, "not run: no ImageNet weights (model.imagenet_weights)", ""
+    if name in metrics and "alias_of" in metrics[name]:
+        twin = metrics[name]["alias_of"]
+        if twin in metrics and "alias_of" not in metrics[twin]:
+            note = f"{name}: same run as {twin} ({metrics[name].get('reason', '')})"
+            return metrics[twin], "", note
+        return None, f"not run: alias of {twin}, whose metrics are missing", ""
+    if name in metrics:
+        return metrics[name], "", ""
+    twin = pretrained_twin(name, params) if name in params.settings else None
+    m = metrics.get(twin) if twin is not None else None
+    if m is not None and not m.get("pretrained_used", False):
+        note = f"{name}: same run as {twin} (no ImageNet weights, so it trained from scratch)"
+        return m, "", note
+    return None, "not run: " + _not_run_reason(name, params), ""
+
+
+def build_table(
+    spec: TableSpec, metrics: dict[str, dict], params: Params, data_label: str
+) -> FilledTable:
+    """Fill one table: per metric column, the paper's value and ours."""
+    header = ["Approach / setting"]
+    for c in spec.columns:
+        header += [
+            f"{METRIC_LABELS.get(c, c)} (paper)",
+            f"{METRIC_LABELS.get(c, c)} (ours)",
+        ]
+    header.append("Ours on")
+    rows, notes = [], []
+    for row in spec.rows:
+        cells = [row.label]
+        if not row.settings:
+            for c in spec.columns:
+                cells += [Cell(row.paper.get(c)).text(), "-"]
+            cells.append("published")
+            rows.append(cells)
+            continue
+        found = []
+        for name in row.settings:
+            m, reason, note = _row_metrics(name, row.needs_pretrained, params, metrics)
+            found.append(_Found(name, m, reason))
+            if note:
+                notes.append(note)
+        for c in spec.columns:
+            cells.append(Cell(row.paper.get(c)).text())
+            cells.append(_fill(spec, c, found, params).text())
+        cells.append(data_label)
+        rows.append(cells)
+    return FilledTable(spec.name, spec.caption, header, rows, notes)
+
+
+def _fill(spec: TableSpec, column: str, found: list[_Found], params: Params) -> Cell:
+    if spec.per_class is None:
+        first = found[0]
+        return (
+            _metric(first.metrics, column)
+            if first.metrics is not None
+            else Cell(reason=first.reason)
+        )
+    if column == AVG:
+        vals = [_fill(spec, c, found, params) for c in spec.columns if c != AVG]
+        if all(v.value is not None for v in vals):
+            return Cell(sum(v.value for v in vals) / len(vals))
+        return Cell(reason=next(v.reason for v in vals if v.value is None))
+    return _class_cell(spec.per_class, column, found, params)
+
+
+def _class_cell(key: str, cls: str, found: list[_Found], params: Params) -> Cell:
+    """Metric ``key`` of class ``cls`` from the row's setting whose classes include it."""
+    unknown = None  # a setting missing from params.yaml may have been the one
+    for f in found:
+        if f.setting not in params.settings:
+            unknown = unknown or f
+        elif cls in params.settings[f.setting].classes:
+            if f.metrics is None:
+                return Cell(reason=f.reason)
+            if cls in f.metrics.get("per_class", {}):
+                return _class_metric(f.metrics, key, cls)
+    if unknown is not None:
+        return Cell(reason=unknown.reason)
+    return Cell(reason="class not trained")
+
+
+def build_tables(metrics: dict[str, dict], params: Params) -> list[FilledTable]:
+    """Every table of the paper, plus Table 1, the loss weights and performance."""
+    label = "synthetic benchmark" if params.data.source == "synthetic" else "real data"
+    out = [_table1()]
+    out += [build_table(t, metrics, params, label) for t in TABLES]
+    out.append(_loss_table(params))
+    out.append(_perf_table(metrics, label))
+    return out
+
+
+def _table1() -> FilledTable:
+    header = [
+        "Approach",
+        "Keypoint",
+        "Camera",
+        "Mask",
+        "W/o 3D template",
+        "Multi-category",
+        "Dynamic subdiv.",
+    ]
+    rows = [[r[0]] + ["x" if v else "" for v in r[1:]] for r in TABLE1]
+    return FilledTable(
+        "table1_methods",
+        "Supervision and features of the approaches (Table 1); the last row is this code.",
+        header,
+        rows,
+    )
+
+
+def _loss_table(params: Params) -> FilledTable:
+    terms = [f.name for f in dataclasses.fields(LossWeights)]
+    header = ["Dataset"] + [f"lambda{i + 1} {k}" for i, k in enumerate(terms)]
+    rows = []
+    for ds in DATASETS:
+        ours, paper = params.loss_weights(ds), PAPER_LOSS_WEIGHTS[ds]
+        name = DATASET_LABELS[ds]
+        rows.append(
+            [f"{name} (params.yaml)"] + [f"{getattr(ours, k):g}" for k in terms]
+        )
+        rows.append([f"{name} (paper)"] + [f"{getattr(paper, k):g}" for k in terms])
+    notes = [
+        "The official README uses pose_reg 0.1 and style 0.005 for Pascal3D+ (paper: 2.0 and 0.05).",
+    ]
+    if params.loss.vgg_weights is None:
+        notes.append(
+            "Perceptual (LPIPS-VGG) term off in these runs: no local VGG16 weights (loss.vgg_weights)."
+        )
+    return FilledTable(
+        "supp_loss_weights",
+        "Loss weights (from params.yaml) beside the paper's.",
+        header,
+        rows,
+        notes,
+    )
+
+
+def _perf_table(metrics: dict[str, dict], label: str) -> FilledTable:
+    header = [
+        "Method",
+        "Params (M)",
+        "Memory (GB)",
+        "Inference (ms)",
+        "Device",
+        "Ours on",
+    ]
+    rows = [
+        [m, f"{p:.2f}", f"{g:.2f}", t, "GTX 1080 Ti (paper)", "published"]
+        for m, p, g, t in PERF_PAPER
+    ]
+    notes = []
+    for name in PERF_SETTINGS:
+        m = metrics.get(name)
+        if m and "perf" in m:
+            p = m["perf"]
+            rows.append(
+                [
+                    f"Ours (this implementation, {name})",
+                    f"{p['params_m']:.2f}",
+                    f"{p['peak_memory_gb']:.2f}",
+                    f"{p['latency_ms_mean']:.2f} +- {p['latency_ms_std']:.2f}",
+                    p.get("device", "?"),
+                    label,
+                ]
+            )
+            notes.append(p.get("protocol", ""))
+            break
+    else:
+        rows.append(
+            ["Ours (this implementation)", "not run", "not run", "not run", "-", label]
+        )
+    return FilledTable(
+        "supp_performance",
+        "Parameters, memory and inference time.",
+        header,
+        rows,
+        [n for n in notes if n],
+    )
