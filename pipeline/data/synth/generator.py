@@ -58,8 +58,6 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
-import pyarrow as pa
-import pyarrow.parquet as pq
 import torch
 import torch.nn.functional as F
 from PIL import Image
@@ -67,6 +65,7 @@ from pycocotools import mask as mask_utils
 from tqdm import tqdm
 
 from pipeline.atomic import atomic_dir
+from pipeline.data.manifest import manifest_frame, write_manifest
 from pipeline.config import SynthParams
 from pipeline.data import schema
 from pipeline.data.masks import mask_bbox
@@ -483,22 +482,6 @@ def write_npz(path: Path, **arrays: np.ndarray) -> None:
             zf.writestr(info, buf.getvalue())
 
 
-def _manifest_table(rows: list[dict]) -> pa.Table:
-    types = {
-        "id": pa.string(), "image": pa.string(), "width": pa.int64(), "height": pa.int64(),
-        "category": pa.string(), "subcategory": pa.int64(), "split": pa.string(),
-        "shape_id": pa.string(), "truncated": pa.bool_(), "occluded": pa.bool_(),
-        "difficult": pa.bool_(),
-    }  # fmt: skip
-    fields = [pa.field(c, types.get(c, pa.float64())) for c in schema.SOURCE_COLUMNS]
-    sch = pa.schema(fields)
-    cols = {
-        c: pa.array([r[c] for r in rows], type=sch.field(c).type)
-        for c in schema.SOURCE_COLUMNS
-    }
-    return pa.table(cols, schema=sch)
-
-
 def _generate(
     out_dir: str | Path,
     family: str,
@@ -613,7 +596,7 @@ def _generate_unpinned(
                 bar.update(1)
     bar.close()
     rows.sort(key=lambda r: r["id"])
-    pq.write_table(_manifest_table(rows), tmp / "manifest.parquet", compression="zstd")
+    write_manifest(tmp / "manifest.parquet", manifest_frame(rows))
     with open(tmp / "masks" / "maskrcnn" / "instances.json", "w") as fh:
         json.dump(dets, fh, separators=(",", ":"))
     meta = _meta(family, params, rows)
