@@ -54,22 +54,19 @@ from __future__ import annotations
 
 import logging
 import os
-from collections import Counter
 from collections.abc import Iterable
 from pathlib import Path
+from typing import Any, NamedTuple
 
 import numpy as np
 import torch
 
-from pipeline.data.errors import BadRecords, DataError
+from pipeline.atomic import atomic_dir, write_json
+from pipeline.data.errors import DataError
 from pipeline.data.images import image_size, write_mask
-from pipeline.data.manifest import (
-    check_bbox,
-    check_camera,
-    collection_meta,
-    manifest_frame,
-    write_manifest,
-)
+from pipeline.data.importer import Camera, CollectionWriter, SourceRow, parse_splits
+from pipeline.data.manifest import check_bbox, check_camera
+from pipeline.data.masks import apply_bbox_rule
 from pipeline.data.matlab import (
     as_array,
     as_float,
@@ -79,9 +76,7 @@ from pipeline.data.matlab import (
     load_mat,
     matlab_box_to_continuous,
 )
-from pipeline.atomic import atomic_dir, write_json
-from pipeline.data.masks import apply_bbox_rule
-from pipeline.data.schema import FORMAT_VERSION, SPLITS
+from pipeline.data.schema import FORMAT_VERSION
 from pipeline.geometry.quaternion import matrix_to_quaternion
 
 logger = logging.getLogger(__name__)
@@ -90,26 +85,6 @@ logger = logging.getLogger(__name__)
 SFM_TO_CANONICAL = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
 
 HAS_SHAPE_FIRST, HAS_SHAPE_LAST = 219, 232
-
-
-def parse_splits(split: str | Iterable[str], file) -> tuple[str, ...]:
-    """``"train"``, ``"train,val"``, ``"all"`` or a sequence -> a tuple of split names."""
-    names = split.split(",") if isinstance(split, str) else list(split)
-    names = [n.strip() for n in names if n.strip()]
-    if names == ["all"]:
-        return SPLITS
-    for n in names:
-        if n not in SPLITS:
-            raise DataError(
-                file,
-                None,
-                "split",
-                f"unknown split {n!r} (known: {list(SPLITS)} or 'all')",
-                reason="bad_argument",
-            )
-    if not names:
-        raise DataError(file, None, "split", "no split given", reason="bad_argument")
-    return tuple(dict.fromkeys(names))
 
 
 def sfm_to_camera(
@@ -177,19 +152,58 @@ def read_has_shape(images_root: str | os.PathLike) -> dict[str, int] | None:
     }
 
 
-def _parse_record(rec, sa, i: int, data_file: Path, sfm_file: Path, images_root: Path):
-    """One ``images(i)`` + ``sfm_anno(i)`` pair -> parsed fields (DataError if bad)."""
-    rel = get_field(rec, "rel_path", data_file, i)
-    if not isinstance(rel, str) or not rel:
+class _Split(NamedTuple):
+    """One U-CMR split: its two annotation files and the records to import."""
+
+    name: str
+    data_file: Path  # data/{split}_cub_cleaned.mat
+    sfm_file: Path  # sfm/anno_{split}.mat
+    images: list  # images(i) structs
+    sfm: list  # sfm_anno(i) structs, same order
+    indices: list[int]  # the records to import (the val draw)
+
+
+class _Record(NamedTuple):
+    """One checked ``images(i)`` + ``sfm_anno(i)`` pair."""
+
+    id: str
+    rel: str  # rel_path
+    label: str  # record label of error messages: "i (rel_path)"
+    image: Path
+    size: tuple[int, int]  # (W, H)
+    mask: np.ndarray  # (H, W) as stored
+    box: tuple[float, float, float, float]  # annotated, continuous
+    camera: Camera
+    rot: np.ndarray  # (3, 3) SfM rotation
+    parts: np.ndarray | None  # (3, P) x, y, visible (1-based) or None
+
+
+def _read_split(ann: Path, name: str, val_size: int, seed: int) -> _Split:
+    """Load a split's two .mat files and draw the val subset (module docstring)."""
+    data_file = ann / "data" / f"{name}_cub_cleaned.mat"
+    sfm_file = ann / "sfm" / f"anno_{name}.mat"
+    images = as_struct_list(load_mat(data_file, "images"))
+    sfm = as_struct_list(load_mat(sfm_file, "sfm_anno"))
+    if len(images) != len(sfm):
         raise DataError(
-            data_file,
-            i,
-            "rel_path",
-            f"expected a path string, got {rel!r}",
-            "bad_value",
+            sfm_file,
+            None,
+            "sfm_anno",
+            f"{len(sfm)} SfM records but {len(images)} images in {data_file}",
+            reason="length_mismatch",
         )
-    label = f"{i} ({rel})"
-    img_path = images_root / "images" / rel
+    idx = np.arange(len(images))
+    if name == "val" and len(images) > val_size:
+        idx = np.sort(
+            np.random.default_rng(seed).choice(
+                len(images), size=val_size, replace=False
+            )
+        )
+    return _Split(name, data_file, sfm_file, images, sfm, idx.tolist())
+
+
+def _read_mask(rec: Any, data_file: Path, label: str, img_path: Path) -> np.ndarray:
+    """The record's (H, W) mask, checked against its image's size."""
     width, height = image_size(img_path, label)
     mask = np.asarray(get_field(rec, "mask", data_file, label))
     if mask.ndim != 2:
@@ -205,14 +219,23 @@ def _parse_record(rec, sa, i: int, data_file: Path, sfm_file: Path, images_root:
             f"is {width}x{height}",
             reason="mask_size_mismatch",
         )
+    return mask
+
+
+def _read_box(rec: Any, data_file: Path, label: str, width: int, height: int):
+    """``bbox.{x1,y1,x2,y2}`` (1-based inclusive) -> a checked continuous box."""
     bb = get_field(rec, "bbox", data_file, label)
     corners = []
     for k in ("x1", "y1", "x2", "y2"):
         v = get_field(bb, k, data_file, label, "bbox.")
         corners.append(as_float(v, data_file, label, f"bbox.{k}", reason="bad_bbox"))
-    box = check_bbox(
+    return check_bbox(
         matlab_box_to_continuous(*corners), width, height, data_file, label
     )
+
+
+def _read_sfm(sa: Any, sfm_file: Path, label: str) -> tuple[Camera, np.ndarray]:
+    """``sfm_anno(i)`` -> (our checked camera, the (3, 3) SfM rotation)."""
     bad_cam = {"reason": "nonfinite_camera"}
     scale = get_field(sa, "scale", sfm_file, label)
     scale = as_float(scale, sfm_file, label, "scale", **bad_cam)
@@ -231,22 +254,132 @@ def _parse_record(rec, sa, i: int, data_file: Path, sfm_file: Path, images_root:
         )
     camera = sfm_to_camera(scale, trans, rot)
     check_camera([*camera[:3], *camera[3]], sfm_file, label, "scale/trans/rot")
+    return camera, rot
+
+
+def _parse_record(split: _Split, i: int, images_root: Path) -> _Record:
+    """Record ``i`` of a split -> a :class:`_Record` (DataError if bad)."""
+    rec, data_file = split.images[i], split.data_file
+    rel = get_field(rec, "rel_path", data_file, i)
+    if not isinstance(rel, str) or not rel:
+        raise DataError(
+            data_file,
+            i,
+            "rel_path",
+            f"expected a path string, got {rel!r}",
+            "bad_value",
+        )
+    label = f"{i} ({rel})"
+    img_path = images_root / "images" / rel
+    mask = _read_mask(rec, data_file, label, img_path)
+    height, width = mask.shape
+    box = _read_box(rec, data_file, label, width, height)
+    camera, rot = _read_sfm(split.sfm[i], split.sfm_file, label)
     parts = None
     if has_field(rec, "parts"):
         parts = get_field(rec, "parts", data_file, label)
         parts = as_array(parts, (3, -1), data_file, label, "parts")
-    return {
-        "id": Path(rel).stem,
-        "rel": rel,
-        "label": label,
-        "image": img_path,
-        "size": (width, height),
-        "mask": mask,
-        "box": box,
-        "camera": camera,
-        "rot": rot,
-        "parts": parts,
-    }
+    return _Record(
+        id=Path(rel).stem,
+        rel=rel,
+        label=label,
+        image=img_path,
+        size=(width, height),
+        mask=mask,
+        box=box,
+        camera=camera,
+        rot=rot,
+        parts=parts,
+    )
+
+
+def _check_unique(writer: CollectionWriter, r: _Record, data_file: Path) -> None:
+    if (first := writer.source_of(r.id)) is not None:
+        raise DataError(
+            data_file,
+            r.label,
+            "rel_path",
+            f"duplicate id {r.id!r} (also in {first})",
+            reason="duplicate_id",
+        )
+
+
+def _add_record(
+    writer: CollectionWriter,
+    r: _Record,
+    split: _Split,
+    category: str,
+    shapes: dict[str, int] | None,
+    mask_dir: Path,
+) -> bool:
+    """Write an accepted record's mask and row; False if dropped (empty mask)."""
+    mask = r.mask > 0
+    if not mask.any():
+        writer.drop("empty_mask")
+        return False
+    box, was_replaced = apply_bbox_rule(r.box, mask)
+    writer.bbox_replaced += int(was_replaced)
+    write_mask(mask_dir / f"{r.id}.png", mask)
+    keypoints = None
+    if r.parts is not None:
+        keypoints = [
+            [float(x) - 0.5, float(y) - 0.5, float(v > 0)] for x, y, v in r.parts.T
+        ]
+    row = SourceRow(
+        id=r.id,
+        image=str(r.image.resolve()),
+        width=r.size[0],
+        height=r.size[1],
+        category=category,
+        subcategory=-1 if shapes is None else shapes.get(r.rel, -1),
+        split=split.name,
+        bbox=box,
+        camera=r.camera,
+    )
+    writer.add(row, source=str(split.data_file), keypoints=keypoints)
+    return True
+
+
+def _import_split(
+    writer: CollectionWriter,
+    split: _Split,
+    images_root: Path,
+    category: str,
+    shapes: dict[str, int] | None,
+    mask_dir: Path,
+    progress: bool,
+) -> list[float]:
+    """Import a split's drawn records; returns R_yy of each accepted record."""
+    from tqdm import tqdm
+
+    r_yy = []
+    for i in tqdm(split.indices, desc=f"cub {split.name}", disable=not progress):
+        try:
+            r = _parse_record(split, i, images_root)
+            _check_unique(writer, r, split.data_file)
+        except DataError as err:
+            writer.bad(err)
+            continue
+        if _add_record(writer, r, split, category, shapes, mask_dir):
+            r_yy.append(float((r.rot @ SFM_TO_CANONICAL.T)[1, 1]))
+    return r_yy
+
+
+def _write_mask_meta(mask_dir: Path, written: int) -> None:
+    """``masks/gt/meta.json``, as :func:`pipeline.data.masks.import_masks` writes it."""
+    write_json(
+        mask_dir / "meta.json",
+        {
+            "format_version": FORMAT_VERSION,
+            "source": "gt",
+            "fmt": "png",
+            "written": written,
+            "dropped": {},
+            "dropped_ids": {},
+            "skipped_ids": [],
+            "origin": "CUB .mat masks",
+        },
+    )
 
 
 def import_cub(
@@ -280,109 +413,30 @@ def import_cub(
     Raises:
         DataError: bad input, naming file, record and field (unless skipped).
     """
-    from tqdm import tqdm
-
     images_root, ann = Path(images_root), Path(annotations_root)
     splits = parse_splits(split, ann)
-    bad = BadRecords(on_bad_record, "import cub")
+    writer = CollectionWriter("cub", on_bad_record)
     shapes = read_has_shape(images_root)
-    rows: list[dict] = []
-    keypoints: dict[str, list] = {}
-    dropped: Counter[str] = Counter()
-    replaced = 0
-    seen: dict[str, str] = {}
-    r_yy = []
-
+    r_yy: list[float] = []
     with atomic_dir(out_dir) as tmp:
-        mdir = tmp / "masks" / "gt"
-        mdir.mkdir(parents=True)
+        mask_dir = tmp / "masks" / "gt"
+        mask_dir.mkdir(parents=True)
         for sp in splits:
-            data_file = ann / "data" / f"{sp}_cub_cleaned.mat"
-            sfm_file = ann / "sfm" / f"anno_{sp}.mat"
-            images = as_struct_list(load_mat(data_file, "images"))
-            sfm = as_struct_list(load_mat(sfm_file, "sfm_anno"))
-            if len(images) != len(sfm):
-                raise DataError(
-                    sfm_file,
-                    None,
-                    "sfm_anno",
-                    f"{len(sfm)} SfM records but {len(images)} images in {data_file}",
-                    reason="length_mismatch",
-                )
-            idx = np.arange(len(images))
-            if sp == "val" and len(images) > val_size:
-                idx = np.sort(
-                    np.random.default_rng(seed).choice(
-                        len(images), size=val_size, replace=False
-                    )
-                )
-            for i in tqdm(idx.tolist(), desc=f"cub {sp}", disable=not progress):
-                try:
-                    r = _parse_record(
-                        images[i], sfm[i], i, data_file, sfm_file, images_root
-                    )
-                    if r["id"] in seen:
-                        raise DataError(
-                            data_file,
-                            r["label"],
-                            "rel_path",
-                            f"duplicate id {r['id']!r} (also in {seen[r['id']]})",
-                            reason="duplicate_id",
-                        )
-                except DataError as err:
-                    bad(err)
-                    continue
-                rid, rel, img_path, mask, box = (
-                    r["id"], r["rel"], r["image"], r["mask"], r["box"]
-                )  # fmt: skip
-                width, height = r["size"]
-                s, tx, ty, q = r["camera"]
-                parts, rot = r["parts"], r["rot"]
-                mask = mask > 0
-                if not mask.any():
-                    dropped["empty_mask"] += 1
-                    continue
-                box, was_replaced = apply_bbox_rule(box, mask)
-                replaced += int(was_replaced)
-                seen[rid] = str(data_file)
-                write_mask(mdir / f"{rid}.png", mask)
-                if parts is not None:
-                    keypoints[rid] = [
-                        [float(x) - 0.5, float(y) - 0.5, float(v > 0)]
-                        for x, y, v in parts.T
-                    ]
-                r_yy.append(float((rot @ SFM_TO_CANONICAL.T)[1, 1]))
-                rows.append(
-                    {
-                        "id": rid,
-                        "image": str(img_path.resolve()),
-                        "width": width,
-                        "height": height,
-                        "category": category,
-                        "subcategory": -1 if shapes is None else shapes.get(rel, -1),
-                        "split": sp,
-                        "bbox_x0": box[0],
-                        "bbox_y0": box[1],
-                        "bbox_x1": box[2],
-                        "bbox_y1": box[3],
-                        "cam_s": s,
-                        "cam_tx": tx,
-                        "cam_ty": ty,
-                        "cam_qw": q[0],
-                        "cam_qx": q[1],
-                        "cam_qy": q[2],
-                        "cam_qz": q[3],
-                        "shape_id": "",
-                        "truncated": False,
-                        "occluded": False,
-                        "difficult": False,
-                    }
-                )
-
-        df = manifest_frame(rows)
-        meta = collection_meta(
+            r_yy += _import_split(
+                writer,
+                _read_split(ann, sp, val_size, seed),
+                images_root,
+                category,
+                shapes,
+                mask_dir,
+                progress,
+            )
+        df = writer.frame()
+        _write_mask_meta(mask_dir, len(df))
+        return writer.finish(
+            tmp,
             df,
-            importer="cub",
+            writer.keypoints,
             images_root=str(images_root),
             annotations_root=str(ann),
             splits=list(splits),
@@ -392,32 +446,7 @@ def import_cub(
             subcategory="has_shape index (attributes 219-232)"
             if shapes is not None
             else "-1 (no attribute files)",
-            dropped=dict(dropped),
-            bbox_replaced=replaced,
-            # > 0 when the canonical "down" axis points down the image on average (upright birds)
+            # > 0 when the canonical "down" axis points down the image on average
+            # (upright birds)
             diagnostics={"mean_R_yy": float(np.mean(r_yy)) if r_yy else None},
-            **bad.summary(),
         )
-        write_manifest(tmp / "manifest.parquet", df)
-        write_json(
-            mdir / "meta.json",
-            {
-                "format_version": FORMAT_VERSION,
-                "source": "gt",
-                "fmt": "png",
-                "written": len(df),
-                "dropped": {},
-                "dropped_ids": {},
-                "skipped_ids": [],
-                "origin": "CUB .mat masks",
-            },
-        )
-        write_json(tmp / "keypoints.json", keypoints)
-        write_json(tmp / "meta.json", meta)
-    logger.info(
-        "import cub: %d objects, dropped %s, skipped %d",
-        len(df),
-        dict(dropped),
-        bad.total,
-    )
-    return meta

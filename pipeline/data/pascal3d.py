@@ -91,7 +91,7 @@ import numpy as np
 import pandas as pd
 import torch
 
-from pipeline.data.cub import parse_splits
+from pipeline.data.importer import parse_splits
 from pipeline.data.errors import BadRecords, DataError
 from pipeline.data.images import image_size, read_mask
 from pipeline.data.manifest import (
