@@ -82,25 +82,21 @@ import hashlib
 import logging
 import math
 import os
-from collections import Counter
 from collections.abc import Iterable
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 import pandas as pd
 import torch
 
-from pipeline.data.importer import parse_splits
-from pipeline.data.errors import BadRecords, DataError
+from pipeline.atomic import atomic_dir, write_json
+from pipeline.data.errors import DataError
 from pipeline.data.images import image_size, read_mask
-from pipeline.data.manifest import (
-    check_bbox,
-    check_camera,
-    collection_meta,
-    manifest_frame,
-    write_manifest,
-)
+from pipeline.data.importer import Camera, CollectionWriter, SourceRow, parse_splits
+from pipeline.data.manifest import check_bbox, check_camera, write_manifest
+from pipeline.data.masks import apply_bbox_rule, detect_mask_format, import_masks
 from pipeline.data.matlab import (
     as_array,
     as_float,
@@ -110,8 +106,6 @@ from pipeline.data.matlab import (
     load_mat,
     matlab_box_to_continuous,
 )
-from pipeline.atomic import atomic_dir, write_json
-from pipeline.data.masks import apply_bbox_rule, detect_mask_format, import_masks
 from pipeline.data.schema import P3D_CLASSES
 from pipeline.geometry.quaternion import matrix_to_quaternion
 
@@ -338,8 +332,17 @@ def _flag(obj: Any, name: str, file: Any, record: Any) -> bool:
     return bool(as_float(v, file, record, name) != 0)
 
 
-def _read_record(mat: Path) -> tuple[str, int, int, list]:
-    """``record`` of an annotation file -> (filename, width, height, objects)."""
+class _Record(NamedTuple):
+    """The ``record`` of one annotation file (one image)."""
+
+    filename: str
+    width: int
+    height: int
+    objects: list  # objects(i) structs
+
+
+def _read_record(mat: Path) -> _Record:
+    """``record`` of an annotation file -> a :class:`_Record`."""
     record = load_mat(mat, "record")
     fname = get_field(record, "filename", mat, None)
     if not isinstance(fname, str) or not fname:
@@ -352,7 +355,7 @@ def _read_record(mat: Path) -> tuple[str, int, int, list]:
         v = get_field(size, key, mat, None, "size.")
         wh.append(int(as_float(v, mat, None, f"size.{key}")))
     objects = as_struct_list(get_field(record, "objects", mat, None))
-    return fname, wh[0], wh[1], objects
+    return _Record(fname, wh[0], wh[1], objects)
 
 
 _VIEWPOINT_DEFAULTS = (
@@ -366,19 +369,20 @@ _VIEWPOINT_DEFAULTS = (
 )
 
 
-def _object_row(obj: Any, mat: Path, label: str, rw: int, rh: int, n_cad: int):
-    """One annotated object -> a partial manifest row, or None without a viewpoint.
+class _Object(NamedTuple):
+    """One annotated object, checked (viewpoint, box, CAD index, flags, anchors)."""
 
-    The row carries ``_keypoints`` (see :func:`_keypoints`) for the caller.
-    """
-    vp = get_field(obj, "viewpoint", mat, label)
-    if not has_field(vp, "distance"):
-        return None
-    d = as_float(
-        vp.distance, mat, label, "viewpoint.distance", reason="nonfinite_camera"
-    )
-    if d == 0:
-        return None  # the official "distance == 0" filter: no viewpoint annotated
+    bbox: tuple[float, float, float, float]  # continuous source pixels
+    camera: Camera
+    cad: int  # 0-based CAD index
+    truncated: bool
+    occluded: bool
+    difficult: bool
+    keypoints: tuple[list[list[float]], int] | None  # see _keypoints
+
+
+def _read_camera(vp: Any, distance: float, mat: Path, label: str) -> Camera:
+    """``viewpoint`` (distance non-zero) -> our checked weak-perspective camera."""
     cam = {}
     for key, default in _VIEWPOINT_DEFAULTS:
         if has_field(vp, key) and np.asarray(getattr(vp, key)).size:
@@ -395,10 +399,26 @@ def _object_row(obj: Any, mat: Path, label: str, rw: int, rh: int, n_cad: int):
     if cam["focal"] == 0:
         cam["focal"] = 1.0  # some releases store 0 for "unset"; project_3d uses 1
     s, tx, ty, q = pascal_camera(
-        cam["azimuth"], cam["elevation"], cam["theta"], d,
+        cam["azimuth"], cam["elevation"], cam["theta"], distance,
         cam["px"], cam["py"], cam["focal"], cam["viewport"],
     )  # fmt: skip
     check_camera([s, tx, ty, *q], mat, label, "viewpoint")
+    return s, tx, ty, q
+
+
+def _parse_object(
+    obj: Any, mat: Path, label: str, rw: int, rh: int, n_cad: int
+) -> _Object | None:
+    """One annotated object -> an :class:`_Object`, or None without a viewpoint."""
+    vp = get_field(obj, "viewpoint", mat, label)
+    if not has_field(vp, "distance"):
+        return None
+    d = as_float(
+        vp.distance, mat, label, "viewpoint.distance", reason="nonfinite_camera"
+    )
+    if d == 0:
+        return None  # the official "distance == 0" filter: no viewpoint annotated
+    camera = _read_camera(vp, d, mat, label)
     bb = get_field(obj, "bbox", mat, label)
     bb = as_array(bb, (4,), mat, label, "bbox", reason="bad_bbox")
     box = check_bbox(matlab_box_to_continuous(*bb), rw, rh, mat, label)
@@ -408,26 +428,12 @@ def _object_row(obj: Any, mat: Path, label: str, rw: int, rh: int, n_cad: int):
         raise DataError(
             mat, label, "cad_index", f"{cad} outside [1, {n_cad}]", "bad_value"
         )
-    return {
-        "width": rw,
-        "height": rh,
-        "subcategory": cad - 1,
-        "bbox_x0": box[0],
-        "bbox_y0": box[1],
-        "bbox_x1": box[2],
-        "bbox_y1": box[3],
-        "cam_s": s,
-        "cam_tx": tx,
-        "cam_ty": ty,
-        "cam_qw": q[0],
-        "cam_qx": q[1],
-        "cam_qy": q[2],
-        "cam_qz": q[3],
-        **{
-            k: _flag(obj, k, mat, label) for k in ("truncated", "occluded", "difficult")
-        },
-        "_keypoints": _keypoints(obj),
-    }
+    truncated, occluded, difficult = (
+        _flag(obj, k, mat, label) for k in ("truncated", "occluded", "difficult")
+    )
+    return _Object(
+        box, camera, cad - 1, truncated, occluded, difficult, _keypoints(obj)
+    )
 
 
 def _check_image(img_path: Path, mat: Path, label: str, rw: int, rh: int) -> None:
@@ -443,6 +449,212 @@ def _check_image(img_path: Path, mat: Path, label: str, rw: int, rh: int) -> Non
 
 
 # ----------------------------------------------------------------------------- import
+
+
+@dataclass(frozen=True)
+class _Source:
+    """One annotation folder ``Annotations/<cls>_<src>`` and the filters it gets."""
+
+    root: Path
+    cls: str
+    src: str  # "pascal" or "imagenet"
+    n_cad: int  # CAD models of the class
+    test_stems: set[str] | None  # see _test_stems
+    clean_train: bool
+    min_visible_keypoints: int
+
+
+def _parse_classes(classes: str | Iterable[str], root: Path) -> list[str]:
+    """``"car,aeroplane"`` or a sequence -> known class names, de-duplicated."""
+    names = classes.split(",") if isinstance(classes, str) else list(classes)
+    names = [c.strip() for c in names if c.strip()]
+    for c in names:
+        if c not in P3D_CLASSES:
+            raise DataError(
+                root,
+                None,
+                "classes",
+                f"unknown class name {c!r} (known: {list(P3D_CLASSES)})",
+                reason="unknown_class",
+            )
+    if not names:
+        raise DataError(root, None, "classes", "no class given", reason="bad_argument")
+    return list(dict.fromkeys(names))
+
+
+def _write_shapes(folder: Path, cls: str, cads: list) -> int:
+    """Write ``<cls>_<k>.npz`` per CAD model (module docstring); returns the count."""
+    for k, (v, f) in enumerate(cads):
+        np.savez(
+            folder / f"{cls}_{k}.npz",
+            verts=(v @ CAD_TO_CANONICAL.T).astype(np.float32),
+            faces=f,
+            occupancy=cad_occupancy(v, f),
+        )
+    return len(cads)
+
+
+def _import_source(writer: CollectionWriter, source: _Source, progress: bool) -> None:
+    """Import every annotation file of one ``<cls>_<src>`` folder."""
+    from tqdm import tqdm
+
+    ann_dir = source.root / "Annotations" / f"{source.cls}_{source.src}"
+    if not ann_dir.is_dir():
+        raise DataError(
+            ann_dir, None, None, "missing annotation folder", "missing_file"
+        )
+    mats = sorted(ann_dir.glob("*.mat"))
+    desc = f"p3d {source.cls}_{source.src}"
+    for mat in tqdm(mats, desc=desc, disable=not progress):
+        try:
+            record = _read_record(mat)
+        except DataError as err:
+            writer.bad(err)
+            continue
+        _import_record(writer, source, mat, record)
+
+
+def _import_record(
+    writer: CollectionWriter, source: _Source, mat: Path, record: _Record
+) -> None:
+    """Check the objects of one annotation file and add those that pass."""
+    img_path = source.root / "Images" / f"{source.cls}_{source.src}" / record.filename
+    stem = img_path.stem
+    img_checked = False
+    for oi, obj in enumerate(record.objects):
+        label = f"objects({oi + 1})"
+        rid = f"{source.cls}_{source.src}_{stem}_{oi + 1}"
+        try:
+            if get_field(obj, "class", mat, label) != source.cls:
+                continue
+            o = _parse_object(
+                obj, mat, label, record.width, record.height, source.n_cad
+            )
+            if o is None:
+                writer.drop("no_viewpoint")
+                continue
+            if not img_checked:
+                _check_image(img_path, mat, label, record.width, record.height)
+                img_checked = True
+            if (first := writer.source_of(rid)) is not None:
+                raise DataError(
+                    mat,
+                    label,
+                    "filename",
+                    f"duplicate id {rid!r} (also from {first})",
+                    reason="duplicate_id",
+                )
+        except DataError as err:
+            writer.bad(err)
+            continue
+        _add_object(writer, source, o, rid, img_path, record, str(mat))
+
+
+def _add_object(
+    writer: CollectionWriter,
+    source: _Source,
+    o: _Object,
+    rid: str,
+    img_path: Path,
+    record: _Record,
+    mat: str,
+) -> None:
+    """Split an accepted object, apply the official filters, add it."""
+    is_test = source.src == "pascal" and _is_test(img_path.stem, source.test_stems)
+    if (o.truncated or o.occluded or o.difficult) and (is_test or source.clean_train):
+        writer.drop("truncated_occluded_difficult")
+        return
+    kps = o.keypoints[0] if o.keypoints is not None and o.keypoints[0] else None
+    if kps is not None and o.keypoints[1] < source.min_visible_keypoints:
+        writer.drop("few_keypoints")
+        return
+    row = SourceRow(
+        id=rid,
+        image=str(img_path.resolve()),
+        width=record.width,
+        height=record.height,
+        category=source.cls,
+        subcategory=o.cad,
+        split="test" if is_test else "train",
+        bbox=o.bbox,
+        camera=o.camera,
+        shape_id=f"{source.cls}_{o.cad}",
+        truncated=o.truncated,
+        occluded=o.occluded,
+        difficult=o.difficult,
+    )
+    writer.add(row, source=mat, keypoints=kps)
+
+
+@dataclass(frozen=True)
+class _Masks:
+    """Where the masks of an import come from (``import_pascal3d`` arguments)."""
+
+    source: str  # mask_source
+    folder: Path  # the segmenter outputs (gt: the VOC2012 folder)
+    fmt: str | None  # None: detected
+    mapping: Any
+    on_bad_record: str
+
+
+def _attach_masks(
+    tmp: Path, df: pd.DataFrame, writer: CollectionWriter, masks: _Masks
+) -> pd.DataFrame:
+    """Import the masks into ``masks/<source>/``, drop objects without one and apply
+    the official bbox rule; ``df`` and the writer's keypoints must already be final.
+    """
+    write_manifest(tmp / "manifest.parquet", df)
+    write_json(tmp / "keypoints.json", _keypoints_of(writer.keypoints, df))
+    src_dir = masks.folder
+    if masks.source != "gt" and (src_dir / masks.source).is_dir():
+        src_dir = src_dir / masks.source
+    if masks.source == "gt":
+        fmt = masks.fmt or "voc"
+    else:
+        fmt = masks.fmt or detect_mask_format(src_dir)
+    mdir = tmp / "masks" / masks.source
+    mask_meta = import_masks(
+        tmp,
+        masks.source,
+        fmt,
+        src_dir,
+        mdir,
+        mapping=masks.mapping,
+        on_bad_record=masks.on_bad_record,
+    )
+    for reason, n in mask_meta["dropped"].items():
+        writer.dropped[f"mask_{reason}"] += n
+    for reason, n in mask_meta["skipped"].items():
+        writer.bad.counts[f"mask_{reason}"] += n
+    return _mask_boxes(df, mdir, writer)
+
+
+def _mask_boxes(
+    df: pd.DataFrame, mask_dir: Path, writer: CollectionWriter
+) -> pd.DataFrame:
+    """Keep the objects with a mask; the bbox rule may replace their boxes."""
+    keep, boxes = [], []
+    for r in df.itertuples(index=False):
+        p = mask_dir / f"{r.id}.png"
+        if not p.is_file():
+            keep.append(False)
+            continue
+        m = read_mask(p, repr(r.id), (int(r.width), int(r.height)))
+        box, was = apply_bbox_rule((r.bbox_x0, r.bbox_y0, r.bbox_x1, r.bbox_y1), m)
+        writer.bbox_replaced += int(was)
+        keep.append(True)
+        boxes.append(box)
+    df = df[np.array(keep, dtype=bool)].reset_index(drop=True)
+    if len(df):
+        b = np.array(boxes, dtype=np.float64)
+        df[["bbox_x0", "bbox_y0", "bbox_x1", "bbox_y1"]] = b
+    return df
+
+
+def _keypoints_of(keypoints: dict[str, list], df: pd.DataFrame) -> dict[str, list]:
+    """The keypoints of the objects of ``df``."""
+    ids = set(df["id"])
+    return {k: v for k, v in keypoints.items() if k in ids}
 
 
 def import_pascal3d(
@@ -490,167 +702,40 @@ def import_pascal3d(
     Raises:
         DataError: bad input, naming file, record and field (unless skipped).
     """
-    from tqdm import tqdm
-
     root = Path(root)
-    names = classes.split(",") if isinstance(classes, str) else list(classes)
-    names = [c.strip() for c in names if c.strip()]
-    for c in names:
-        if c not in P3D_CLASSES:
-            raise DataError(
-                root,
-                None,
-                "classes",
-                f"unknown class name {c!r} (known: {list(P3D_CLASSES)})",
-                reason="unknown_class",
-            )
-    if not names:
-        raise DataError(root, None, "classes", "no class given", reason="bad_argument")
-    names = list(dict.fromkeys(names))
+    names = _parse_classes(classes, root)
     splits = parse_splits(split, root)
-    voc = (
-        Path(voc_root)
-        if voc_root is not None
-        else root / "PASCAL" / "VOCdevkit" / "VOC2012"
-    )
-    bad = BadRecords(on_bad_record, "import pascal3d")
-    dropped: Counter[str] = Counter()
-    rows: list[dict] = []
-    keypoints: dict[str, list] = {}
-    seen: dict[str, str] = {}
-    test_rules = {}
-
+    voc = Path(voc_root) if voc_root is not None else root / "PASCAL/VOCdevkit/VOC2012"
+    writer = CollectionWriter("pascal3d", on_bad_record)
+    masks = None
+    if masks_dir is not None or mask_source == "gt":
+        folder = Path(masks_dir) if masks_dir is not None else voc
+        masks = _Masks(mask_source, folder, mask_format, mask_mapping, on_bad_record)
     with atomic_dir(out_dir) as tmp:
         (tmp / "shapes").mkdir()
-        n_cads = {}
+        n_cads, test_rules = {}, {}
         for cls in names:
-            cads = _read_cads(root, cls)
-            n_cads[cls] = len(cads)
-            for k, (v, f) in enumerate(cads):
-                np.savez(
-                    tmp / "shapes" / f"{cls}_{k}.npz",
-                    verts=(v @ CAD_TO_CANONICAL.T).astype(np.float32),
-                    faces=f,
-                    occupancy=cad_occupancy(v, f),
-                )
+            n_cads[cls] = _write_shapes(tmp / "shapes", cls, _read_cads(root, cls))
             stems, test_rules[cls] = _test_stems(root, cls, voc)
             for src in SOURCES:
-                ann_dir = root / "Annotations" / f"{cls}_{src}"
-                if not ann_dir.is_dir():
-                    raise DataError(
-                        ann_dir, None, None, "missing annotation folder", "missing_file"
-                    )
-                mats = sorted(ann_dir.glob("*.mat"))
-                for mat in tqdm(mats, desc=f"p3d {cls}_{src}", disable=not progress):
-                    try:
-                        fname, rw, rh, objects = _read_record(mat)
-                    except DataError as err:
-                        bad(err)
-                        continue
-                    img_path = root / "Images" / f"{cls}_{src}" / fname
-                    img_checked = False
-                    for oi, obj in enumerate(objects):
-                        label = f"objects({oi + 1})"
-                        rid = f"{cls}_{src}_{Path(fname).stem}_{oi + 1}"
-                        try:
-                            if get_field(obj, "class", mat, label) != cls:
-                                continue
-                            row = _object_row(obj, mat, label, rw, rh, n_cads[cls])
-                            if row is None:
-                                dropped["no_viewpoint"] += 1
-                                continue
-                            if not img_checked:
-                                _check_image(img_path, mat, label, rw, rh)
-                                img_checked = True
-                            if rid in seen:
-                                raise DataError(
-                                    mat,
-                                    label,
-                                    "filename",
-                                    f"duplicate id {rid!r} (also from {seen[rid]})",
-                                    reason="duplicate_id",
-                                )
-                        except DataError as err:
-                            bad(err)
-                            continue
-                        is_test = src == "pascal" and _is_test(Path(fname).stem, stems)
-                        row["split"] = "test" if is_test else "train"
-                        unclean = (
-                            row["truncated"] or row["occluded"] or row["difficult"]
-                        )
-                        if unclean and (is_test or clean_train):
-                            dropped["truncated_occluded_difficult"] += 1
-                            continue
-                        kp = row.pop("_keypoints")
-                        if kp is not None and kp[0] and kp[1] < min_visible_keypoints:
-                            dropped["few_keypoints"] += 1
-                            continue
-                        seen[rid] = str(mat)
-                        if kp is not None and kp[0]:
-                            keypoints[rid] = kp[0]
-                        row.update(
-                            id=rid,
-                            image=str(img_path.resolve()),
-                            category=cls,
-                            shape_id=f"{cls}_{row['subcategory']}",
-                        )
-                        rows.append(row)
-        df = manifest_frame(rows)
-        df = _draw_val(df, names, seed, val_fraction)
-        df = df[df["split"].isin(splits)].reset_index(drop=True)
-        keypoints = {k: v for k, v in keypoints.items() if k in set(df["id"])}
-
-        replaced = 0
-        mask_meta = None
-        if masks_dir is not None or mask_source == "gt":
-            write_manifest(tmp / "manifest.parquet", df)
-            write_json(tmp / "keypoints.json", keypoints)
-            if mask_source == "gt":
-                src_dir = Path(masks_dir) if masks_dir is not None else voc
-                fmt = mask_format or "voc"
-            else:
-                src_dir = Path(masks_dir)
-                if (src_dir / mask_source).is_dir():
-                    src_dir = src_dir / mask_source
-                fmt = mask_format or detect_mask_format(src_dir)
-            mdir = tmp / "masks" / mask_source
-            mask_meta = import_masks(
-                tmp,
-                mask_source,
-                fmt,
-                src_dir,
-                mdir,
-                mapping=mask_mapping,
-                on_bad_record=on_bad_record,
-            )
-            for reason, n in mask_meta["dropped"].items():
-                dropped[f"mask_{reason}"] += n
-            for reason, n in mask_meta["skipped"].items():
-                bad.counts[f"mask_{reason}"] += n
-            keep, boxes = [], []
-            for r in df.itertuples(index=False):
-                p = mdir / f"{r.id}.png"
-                if not p.is_file():
-                    keep.append(False)
-                    boxes.append(None)
-                    continue
-                m = read_mask(p, repr(r.id), (int(r.width), int(r.height)))
-                box, was = apply_bbox_rule(
-                    (r.bbox_x0, r.bbox_y0, r.bbox_x1, r.bbox_y1), m
+                source = _Source(
+                    root=root,
+                    cls=cls,
+                    src=src,
+                    n_cad=n_cads[cls],
+                    test_stems=stems,
+                    clean_train=clean_train,
+                    min_visible_keypoints=min_visible_keypoints,
                 )
-                replaced += int(was)
-                keep.append(True)
-                boxes.append(box)
-            keep = np.array(keep, dtype=bool)
-            df = df[keep].reset_index(drop=True)
-            if len(df):
-                b = np.array([bx for bx in boxes if bx is not None], dtype=np.float64)
-                df[["bbox_x0", "bbox_y0", "bbox_x1", "bbox_y1"]] = b
-            keypoints = {k: v for k, v in keypoints.items() if k in set(df["id"])}
-
-        meta = collection_meta(
+                _import_source(writer, source, progress)
+        df = _draw_val(writer.frame(), names, seed, val_fraction)
+        df = df[df["split"].isin(splits)].reset_index(drop=True)
+        if masks is not None:
+            df = _attach_masks(tmp, df, writer, masks)
+        return writer.finish(
+            tmp,
             df,
-            importer="pascal3d",
+            _keypoints_of(writer.keypoints, df),
             root=str(root),
             classes=names,
             splits=list(splits),
@@ -658,23 +743,10 @@ def import_pascal3d(
             cads=n_cads,
             test_split_rule=test_rules,
             clean_train=clean_train,
-            mask_source=mask_source if mask_meta is not None else None,
+            mask_source=None if masks is None else masks.source,
             frame="X_ours = M X_cad, M = [[1,0,0],[0,0,-1],[0,1,0]]; s = focal*viewport/distance, "
             "t = (px, py) - 0.5, R = Rz(-theta) diag(1,-1,-1) Rx(el-90) Rz(-az) M^T",
-            dropped=dict(sorted(dropped.items())),
-            bbox_replaced=replaced,
-            **bad.summary(),
         )
-        write_manifest(tmp / "manifest.parquet", df)
-        write_json(tmp / "keypoints.json", keypoints)
-        write_json(tmp / "meta.json", meta)
-    logger.info(
-        "import pascal3d: %d objects, dropped %s, skipped %d",
-        len(df),
-        dict(dropped),
-        bad.total,
-    )
-    return meta
 
 
 def _draw_val(
