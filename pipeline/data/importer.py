@@ -41,7 +41,7 @@ Camera = tuple[float, float, float, np.ndarray]
 
 
 def parse_splits(split: str | Iterable[str], file) -> tuple[str, ...]:
-    """``"train"``, ``"train,val"``, ``"all"`` or a sequence -> a tuple of split names."""
+    """``"train"``, ``"train,val"``, ``"all"`` or a sequence -> split names."""
     names = split.split(",") if isinstance(split, str) else list(split)
     names = [n.strip() for n in names if n.strip()]
     if names == ["all"]:
@@ -125,7 +125,7 @@ class CollectionWriter:
 
     Args:
         importer: the importer's name (``cub``, ``pascal3d``), recorded in meta.json.
-        on_bad_record: ``error`` or ``skip`` (:class:`~pipeline.data.errors.BadRecords`).
+        on_bad_record: ``error`` or ``skip`` (:class:`BadRecords`).
 
     Attributes:
         bad: the bad-record policy; call it with each :class:`DataError`.
