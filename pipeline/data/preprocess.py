@@ -33,13 +33,17 @@ import time
 from collections import Counter
 from collections.abc import Iterable
 from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+from functools import partial
 from pathlib import Path
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
+import pandas as pd
 import torch
 from PIL import Image
 
+from pipeline.atomic import AtomicDir, write_json
 from pipeline.data.errors import BadRecords, DataError, read_json
 from pipeline.data.images import open_image, read_mask
 from pipeline.data.manifest import (
@@ -50,7 +54,6 @@ from pipeline.data.manifest import (
     resolve_image,
     write_manifest,
 )
-from pipeline.atomic import AtomicDir, write_json
 from pipeline.data.masks import apply_bbox_rule
 from pipeline.data.schema import CROP_COLUMNS, FORMAT_VERSION, SOURCE_COLUMNS, SPLITS
 from pipeline.geometry.camera import crop_camera
@@ -164,6 +167,224 @@ def _mask_drops(masks_dir: Path) -> tuple[dict[str, str], str | None]:
     return drops, meta.get("source")
 
 
+@dataclass(frozen=True)
+class _Job:
+    """What every split of one :func:`preprocess` run shares."""
+
+    collection_dir: Path
+    masks_dir: Path
+    manifest: Path  # collection_dir / "manifest.parquet", named in errors
+    image_size: int  # R
+    pad_factor: float  # train / val; test uses 0
+    drops: dict[str, str]  # id -> drop reason, from the masks' meta.json
+    source: str  # the mask_source recorded in the manifest and meta
+    num_workers: int
+    progress: bool
+
+
+class _Packed(NamedTuple):
+    """The objects of one split that were packed, in array order."""
+
+    rows: list  # their source manifest rows (itertuples)
+    bboxes: list  # (x0, y0, x1, y1) the box used (after the bbox rule)
+    boxes: list  # (x0, y0, x1, y1) int, the square crop box
+    replaced: int  # boxes the bbox rule replaced
+    dropped: Counter[str]  # dropped objects, by reason
+
+
+def _check_splits(splits: Iterable[str], man_path: Path) -> tuple[str, ...]:
+    splits = tuple(splits)
+    for sp in splits:
+        if sp not in SPLITS:
+            raise DataError(
+                man_path,
+                None,
+                "split",
+                f"unknown split {sp!r} (known: {list(SPLITS)})",
+                reason="bad_argument",
+            )
+    return splits
+
+
+def _empty_splits(df: pd.DataFrame, splits: tuple[str, ...], man_path: Path) -> list:
+    """The splits without objects in the collection (each logged as a warning)."""
+    missing = [sp for sp in splits if not (df["split"] == sp).any()]
+    for sp in missing:
+        logger.warning(
+            "preprocess: %s has no objects in split %r: writing an empty split",
+            man_path,
+            sp,
+        )
+    return missing
+
+
+def _crop_or_reason(item: tuple[Any, bool], job: _Job, pad: float):
+    """One (row, is a duplicate id) -> its :class:`_Crop`, a drop reason (str) or the
+    :class:`DataError` of a bad record (returned, so that worker threads never raise).
+    """
+    row, duplicate = item
+    if duplicate:
+        return DataError(
+            job.manifest, repr(row.id), "id", "duplicate id", reason="duplicate_id"
+        )
+    if row.id in job.drops:
+        return job.drops[row.id]
+    try:
+        return _crop_one(
+            row, job.collection_dir, job.masks_dir, job.image_size, pad, job.manifest
+        )
+    except DataError as err:
+        return err
+
+
+def _open_arrays(folder: Path, n: int, R: int) -> tuple[np.memmap, np.memmap]:
+    """``images.npy`` (n, 3, R, R) and ``masks.npy`` (n, 1, R, R) uint8 memmaps."""
+    imgs = np.lib.format.open_memmap(
+        folder / "images.npy", mode="w+", dtype=np.uint8, shape=(n, 3, R, R)
+    )
+    msks = np.lib.format.open_memmap(
+        folder / "masks.npy", mode="w+", dtype=np.uint8, shape=(n, 1, R, R)
+    )
+    return imgs, msks
+
+
+def _pack_split(
+    folder: Path,
+    split: str,
+    rows: list,
+    duplicate: np.ndarray,
+    job: _Job,
+    bad: BadRecords,
+) -> _Packed:
+    """Crop every object of a split into the packed arrays of ``folder``.
+
+    Args:
+        folder: the split's (temporary) output folder.
+        split: its name (test crops are not padded).
+        rows: its source manifest rows (itertuples).
+        duplicate: (len(rows),) bool, the row repeats an earlier id.
+        job: the run's settings.
+        bad: the split's bad-record policy.
+    """
+    from tqdm import tqdm
+
+    n = len(rows)
+    imgs, msks = _open_arrays(folder, n, job.image_size)
+    pad = 0.0 if split == "test" else job.pad_factor
+    work = partial(_crop_or_reason, job=job, pad=pad)
+    items = list(zip(rows, duplicate))
+    pool = ThreadPoolExecutor(job.num_workers) if job.num_workers > 0 else None
+    results = pool.map(work, items) if pool is not None else map(work, items)
+    kept, bboxes, boxes, dropped, replaced = [], [], [], Counter(), 0
+    try:
+        for row, res in tqdm(
+            zip(rows, results),
+            total=n,
+            desc=f"preprocess {split}",
+            disable=not job.progress,
+        ):
+            if isinstance(res, DataError):
+                bad(res)
+                continue
+            if isinstance(res, str):
+                dropped[res] += 1
+                continue
+            imgs[len(kept)] = res.image
+            msks[len(kept)] = res.mask > 0
+            kept.append(row)
+            bboxes.append(res.bbox)
+            boxes.append(res.box)
+            replaced += int(res.replaced)
+    finally:
+        if pool is not None:
+            pool.shutdown(cancel_futures=True)
+    if len(kept) < n:
+        imgs, msks = _truncate(folder, imgs, msks, len(kept))
+    imgs.flush()
+    msks.flush()
+    return _Packed(kept, bboxes, boxes, replaced, dropped)
+
+
+def _crop_manifest(packed: _Packed, source: str) -> pd.DataFrame:
+    """The split's manifest: source columns, the box used, the crop and its camera."""
+    out = manifest_frame([r._asdict() for r in packed.rows], SOURCE_COLUMNS)
+    if not packed.rows:
+        for c in CROP_COLUMNS:
+            out[c] = pd_empty(c)
+        return out
+    out[["bbox_x0", "bbox_y0", "bbox_x1", "bbox_y1"]] = np.asarray(
+        packed.bboxes, dtype=np.float64
+    )
+    box_t = torch.tensor(packed.boxes, dtype=torch.float64)
+    s, t = crop_camera(
+        torch.tensor(out["cam_s"].to_numpy())[:, None],
+        torch.tensor(out[["cam_tx", "cam_ty"]].to_numpy()),
+        box_t,
+    )
+    crop = {
+        "crop_x0": box_t[:, 0],
+        "crop_y0": box_t[:, 1],
+        "crop_x1": box_t[:, 2],
+        "crop_y1": box_t[:, 3],
+        "s": s[:, 0],
+        "tx": t[:, 0],
+        "ty": t[:, 1],
+    }
+    qn = out[["cam_qw", "cam_qx", "cam_qy", "cam_qz"]].to_numpy()
+    qn = qn / np.linalg.norm(qn, axis=1, keepdims=True)
+    for c in CROP_COLUMNS:
+        if c == "mask_source":
+            out[c] = source
+        elif c in crop:
+            out[c] = crop[c].numpy()
+        else:
+            out[c] = qn[:, ("qw", "qx", "qy", "qz").index(c)]
+    return out
+
+
+def _write_split(
+    folder: Path,
+    split: str,
+    part: pd.DataFrame,
+    duplicate: np.ndarray,
+    job: _Job,
+    bad: BadRecords,
+    empty_in_collection: bool,
+) -> dict:
+    """Write one preprocessed split into ``folder``; returns its meta (+ timing)."""
+    t0 = time.perf_counter()
+    rows = list(part.reset_index(drop=True).itertuples(index=False))
+    packed = _pack_split(folder, split, rows, duplicate, job, bad)
+    out = _crop_manifest(packed, job.source)
+    write_manifest(folder / "manifest.parquet", out)
+    n, k = len(rows), len(packed.rows)
+    meta = {
+        "format_version": FORMAT_VERSION,
+        "split": split,
+        "image_size": job.image_size,
+        "pad_factor": 0.0 if split == "test" else job.pad_factor,
+        "mask_source": job.source,
+        "collection": str(job.collection_dir),
+        "masks_dir": str(job.masks_dir),
+        "total": k,
+        "counts": {
+            str(c): int(v)
+            for c, v in out["category"].value_counts().sort_index().items()
+        },
+        "dropped": dict(sorted(packed.dropped.items())),
+        "bbox_replaced": packed.replaced,
+        "empty_in_collection": empty_in_collection,
+        **bad.summary(),
+    }
+    write_json(folder / "meta.json", meta)
+    dt = time.perf_counter() - t0
+    logger.info(
+        "preprocess %s: %d objects in %.1fs (%.1f/s)", split, k, dt, n / max(dt, 1e-9)
+    )
+    timing = {"seconds": dt, "objects_per_second": n / dt if dt > 0 else None}
+    return {**meta, "_timing": timing}
+
+
 def preprocess(
     collection_dir: str | os.PathLike,
     masks_dir: str | os.PathLike,
@@ -201,13 +422,7 @@ def preprocess(
     Raises:
         DataError: bad input (file, record, field), unless skipped.
     """
-    from tqdm import tqdm
-
-    collection_dir, masks_dir, out_dir = (
-        Path(collection_dir),
-        Path(masks_dir),
-        Path(out_dir),
-    )
+    collection_dir, masks_dir = Path(collection_dir), Path(masks_dir)
     if not isinstance(image_size, int) or image_size < 1:
         raise ValueError(f"image_size: expected a positive int, got {image_size!r}")
     man_path = collection_dir / "manifest.parquet"
@@ -217,172 +432,31 @@ def preprocess(
             masks_dir, None, None, "mask folder does not exist", reason="missing_file"
         )
     drops, meta_source = _mask_drops(masks_dir)
-    source = mask_source or meta_source or masks_dir.name
-    splits = tuple(splits)
-    for sp in splits:
-        if sp not in SPLITS:
-            raise DataError(
-                man_path,
-                None,
-                "split",
-                f"unknown split {sp!r} (known: {list(SPLITS)})",
-                reason="bad_argument",
-            )
-    missing = [sp for sp in splits if not (df["split"] == sp).any()]
-    for sp in missing:
-        logger.warning(
-            "preprocess: %s has no objects in split %r: writing an empty split",
-            man_path,
-            sp,
-        )
+    splits = _check_splits(splits, man_path)
+    missing = _empty_splits(df, splits, man_path)
     bad = {sp: BadRecords(on_bad_record, f"preprocess {sp}") for sp in splits}
-    seen: set[str] = set()
-    dup = np.zeros(len(df), dtype=bool)
-    for i, rid in enumerate(df["id"].astype(str)):
-        dup[i] = rid in seen
-        seen.add(rid)
-    R = image_size
+    duplicate = df["id"].astype(str).duplicated().to_numpy()  # all but the first
+    job = _Job(
+        collection_dir=collection_dir,
+        masks_dir=masks_dir,
+        manifest=man_path,
+        image_size=image_size,
+        pad_factor=pad_factor,
+        drops=drops,
+        source=mask_source or meta_source or masks_dir.name,
+        num_workers=num_workers,
+        progress=progress,
+    )
     pending: list[AtomicDir] = []
     results: dict[str, dict] = {}
     try:
         for sp in splits:
-            t0 = time.perf_counter()
-            part = df[df["split"] == sp]
-            is_dup = dup[part.index.to_numpy()]
-            rows = list(part.reset_index(drop=True).itertuples(index=False))
-            ad = AtomicDir(out_dir / sp)
+            ad = AtomicDir(Path(out_dir) / sp)
             pending.append(ad)
-            n = len(rows)
-            imgs = np.lib.format.open_memmap(
-                ad.tmp / "images.npy", mode="w+", dtype=np.uint8, shape=(n, 3, R, R)
-            )
-            msks = np.lib.format.open_memmap(
-                ad.tmp / "masks.npy", mode="w+", dtype=np.uint8, shape=(n, 1, R, R)
-            )
-            pad = 0.0 if sp == "test" else pad_factor
-            dropped: Counter[str] = Counter()
-            kept, bboxes, boxes = [], [], []
-            replaced = 0
-
-            def work(item, pad=pad):
-                row, d = item
-                if d:
-                    return DataError(
-                        man_path,
-                        repr(row.id),
-                        "id",
-                        "duplicate id",
-                        reason="duplicate_id",
-                    )
-                if row.id in drops:
-                    return drops[row.id]
-                try:
-                    return _crop_one(row, collection_dir, masks_dir, R, pad, man_path)
-                except DataError as err:
-                    return err
-
-            items = list(zip(rows, is_dup))
-            if num_workers > 0:
-                pool = ThreadPoolExecutor(num_workers)
-                it = pool.map(work, items)
-            else:
-                pool, it = None, map(work, items)
-            k = 0
-            try:
-                for row, res in tqdm(
-                    zip(rows, it),
-                    total=n,
-                    desc=f"preprocess {sp}",
-                    disable=not progress,
-                ):
-                    if isinstance(res, DataError):
-                        bad[sp](res)
-                        continue
-                    if isinstance(res, str):
-                        dropped[res] += 1
-                        continue
-                    imgs[k] = res.image
-                    msks[k] = res.mask > 0
-                    kept.append(row)
-                    bboxes.append(res.bbox)
-                    boxes.append(res.box)
-                    replaced += int(res.replaced)
-                    k += 1
-            finally:
-                if pool is not None:
-                    pool.shutdown(cancel_futures=True)
-            if k < n:
-                imgs, msks = _truncate(ad.tmp, imgs, msks, k)
-            imgs.flush()
-            msks.flush()
-            del imgs, msks
-            out = manifest_frame([r._asdict() for r in kept], SOURCE_COLUMNS)
-            if k:
-                out[["bbox_x0", "bbox_y0", "bbox_x1", "bbox_y1"]] = np.asarray(
-                    bboxes, dtype=np.float64
-                )
-                box_t = torch.tensor(boxes, dtype=torch.float64)
-                s, t = crop_camera(
-                    torch.tensor(out["cam_s"].to_numpy())[:, None],
-                    torch.tensor(out[["cam_tx", "cam_ty"]].to_numpy()),
-                    box_t,
-                )
-                crop = {
-                    "crop_x0": box_t[:, 0],
-                    "crop_y0": box_t[:, 1],
-                    "crop_x1": box_t[:, 2],
-                    "crop_y1": box_t[:, 3],
-                    "s": s[:, 0],
-                    "tx": t[:, 0],
-                    "ty": t[:, 1],
-                }
-                qn = out[["cam_qw", "cam_qx", "cam_qy", "cam_qz"]].to_numpy()
-                qn = qn / np.linalg.norm(qn, axis=1, keepdims=True)
-                for c in CROP_COLUMNS:
-                    if c == "mask_source":
-                        out[c] = source
-                    elif c in crop:
-                        out[c] = crop[c].numpy()
-                    else:
-                        out[c] = qn[:, ("qw", "qx", "qy", "qz").index(c)]
-            else:
-                for c in CROP_COLUMNS:
-                    out[c] = pd_empty(c)
-            write_manifest(ad.tmp / "manifest.parquet", out)
-            counts = {
-                str(c): int(v)
-                for c, v in out["category"].value_counts().sort_index().items()
-            }
-            meta = {
-                "format_version": FORMAT_VERSION,
-                "split": sp,
-                "image_size": R,
-                "pad_factor": pad,
-                "mask_source": source,
-                "collection": str(collection_dir),
-                "masks_dir": str(masks_dir),
-                "total": k,
-                "counts": counts,
-                "dropped": dict(sorted(dropped.items())),
-                "bbox_replaced": replaced,
-                "empty_in_collection": sp in missing,
-                **bad[sp].summary(),
-            }
-            write_json(ad.tmp / "meta.json", meta)
-            dt = time.perf_counter() - t0
-            results[sp] = {
-                **meta,
-                "_timing": {
-                    "seconds": dt,
-                    "objects_per_second": n / dt if dt > 0 else None,
-                },
-            }
-            logger.info(
-                "preprocess %s: %d objects in %.1fs (%.1f/s)",
-                sp,
-                k,
-                dt,
-                n / max(dt, 1e-9),
+            part = df[df["split"] == sp]
+            dup = duplicate[part.index.to_numpy()]
+            results[sp] = _write_split(
+                ad.tmp, sp, part, dup, job, bad[sp], sp in missing
             )
     except BaseException:
         for ad in pending:
@@ -395,8 +469,6 @@ def preprocess(
 
 def pd_empty(column: str):
     """An empty column of the right dtype for an empty split."""
-    import pandas as pd
-
     return pd.Series([], dtype=object if column == "mask_source" else "float64")
 
 
