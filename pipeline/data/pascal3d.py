@@ -19,16 +19,16 @@ symmetry plane x = 0 (at azimuth = elevation = 0 the camera sits on -y looking a
 
 (x = x_cad, y = -z_cad, z = y_cad). Shapes are written as
 ``shapes/<class>_<k>.npz`` (k = cad_index - 1 = the manifest's ``subcategory``;
-``shape_id`` = ``<class>_<k>``) with ``verts = X_ours`` in CAD units. The 32^3
-``occupancy`` follows the DRC / CMR 3D-IoU protocol (field-notes section 3): the CAD
-is remapped ``v = v(:,[2 1 3]); v(:,1) = -v(:,1)``, i.e. ``X_drc = P @ X_cad`` with
-``P = [[0, -1, 0], [1, 0, 0], [0, 0, 1]]``, voxelised over [-0.5, 0.5]^3 (surface
-samples at most 0.5 cell apart mark cell ``floor(32 (v + 0.5))``, samples in the
-blind outer half cell are dropped as in ``polygon2voxel``, then 6-connected hole
-filling = ``imfill(V, 'holes')``), and the grid is re-indexed into our frame:
-``X_ours = M P^T X_drc = (y_drc, -z_drc, -x_drc)``, so
-``occupancy[i, j, k] = occ_drc[31 - k, i, 31 - j]`` (exact: a signed axis permutation
-of a grid symmetric about 0).
+``shape_id`` = ``<class>_<k>``) with ``verts = X_ours`` in CAD units and ``faces``
+(0-based). No voxel grid is stored: evaluation voxelises ``verts`` and ``faces``
+with :mod:`pipeline.metrics.voxel` (the DRC / CMR 3D-IoU protocol, field-notes
+section 3), and in our frame that is the protocol's grid re-indexed. The protocol
+remaps the CAD ``v = v(:,[2 1 3]); v(:,1) = -v(:,1)``, i.e. ``X_drc = P @ X_cad``
+with ``P = [[0, -1, 0], [1, 0, 0], [0, 0, 1]]``
+(:func:`pipeline.metrics.voxel.pascal3d_axis_remap`), and
+``X_ours = M P^T X_drc = (y_drc, -z_drc, -x_drc)``, so on the 32^3 grid over
+[-0.5, 0.5]^3 ``occ_ours[i, j, k] = occ_drc[31 - k, i, 31 - j]`` (a signed axis
+permutation of a grid symmetric about 0; checked in the tests).
 
 **Camera.** Pascal3D+'s ``project_3d`` is a perspective camera: centre
 ``C = d (cos e sin a, -cos e cos a, sin e)``, rotation ``Rx(e - 90deg) Rz(-a)`` with an
@@ -111,9 +111,8 @@ from pipeline.geometry.quaternion import matrix_to_quaternion
 
 logger = logging.getLogger(__name__)
 
-# X_ours = CAD_TO_CANONICAL @ X_cad; X_drc = CAD_TO_DRC @ X_cad (module docstring).
+# X_ours = CAD_TO_CANONICAL @ X_cad (module docstring).
 CAD_TO_CANONICAL = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
-CAD_TO_DRC = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
 DEFAULT_VIEWPORT = 3000.0
 SOURCES = ("pascal", "imagenet")
 
@@ -159,82 +158,6 @@ def pascal_camera(
     R = pascal_rotation_cv(azimuth, elevation, theta) @ CAD_TO_CANONICAL.T
     q = matrix_to_quaternion(torch.from_numpy(R)).numpy()
     return focal * viewport / distance, px - 0.5, py - 0.5, q
-
-
-# ----------------------------------------------------------------------------- voxels
-
-
-def voxelize_surface_fill(
-    verts: np.ndarray, faces: np.ndarray, resolution: int = 32, max_edge: float = 0.5
-) -> np.ndarray:
-    """DRC's ``polygon2voxel`` + ``imfill``: solid occupancy over [-0.5, 0.5]^3.
-
-    Args:
-        verts: (V, 3) float, in the frame of the grid.
-        faces: (F, 3) int, 0-based.
-        resolution: R.
-        max_edge: surface sampling step, in cells.
-
-    Returns:
-        (R, R, R) bool, ``[ix, iy, iz]``.
-    """
-    from scipy.ndimage import binary_fill_holes
-
-    R = resolution
-    occ = np.zeros((R, R, R), dtype=bool)
-    if len(faces) == 0:
-        return occ
-    tri = R * (
-        np.asarray(verts, np.float64)[np.asarray(faces)] + 0.5
-    )  # (F, 3, 3) cell units
-    longest = np.linalg.norm(tri[:, [1, 2, 0]] - tri, axis=-1).max(axis=1)
-    counts = np.maximum(np.ceil(longest / max_edge - 1e-9), 1).astype(int)
-    for n in np.unique(counts):
-        i, j = np.meshgrid(np.arange(n + 1), np.arange(n + 1), indexing="ij")
-        keep = (i + j) <= n
-        bary = np.stack([i[keep], j[keep], n - i[keep] - j[keep]], -1) / n  # (K, 3)
-        sel = tri[counts == n]
-        step = max(1, (1 << 20) // len(bary))  # bounds memory for huge triangles
-        for start in range(0, len(sel), step):
-            pts = np.einsum("kj,tjd->tkd", bary, sel[start : start + step])
-            pts = pts.reshape(-1, 3)
-            pts = pts[
-                ((pts >= 0.5) & (pts <= R - 0.5)).all(axis=1)
-            ]  # DRC's blind half cell
-            c = np.floor(pts).astype(np.int64)
-            occ[c[:, 0], c[:, 1], c[:, 2]] = True
-    return binary_fill_holes(occ)
-
-
-def regrid(occ: np.ndarray, A: np.ndarray) -> np.ndarray:
-    """Re-index a grid symmetric about 0 under a signed axis permutation.
-
-    Args:
-        occ: (R, R, R) grid in frame a.
-        A: (3, 3) signed permutation with ``X_b = A @ X_a``.
-
-    Returns:
-        (R, R, R) the same occupancy indexed in frame b.
-    """
-    A = np.rint(A).astype(int)
-    src = [
-        int(np.flatnonzero(A[r])[0]) for r in range(3)
-    ]  # frame-b axis r = +-a axis src[r]
-    out = np.transpose(occ, src)
-    for r in range(3):
-        if A[r, src[r]] < 0:
-            out = np.flip(out, axis=r)
-    return np.ascontiguousarray(out)
-
-
-def cad_occupancy(
-    verts_cad: np.ndarray, faces: np.ndarray, resolution: int = 32
-) -> np.ndarray:
-    """The protocol's occupancy of a CAD model, indexed in our canonical frame."""
-    occ_drc = voxelize_surface_fill(
-        np.asarray(verts_cad) @ CAD_TO_DRC.T, faces, resolution
-    )
-    return regrid(occ_drc, CAD_TO_CANONICAL @ CAD_TO_DRC.T)
 
 
 def _read_cads(root: Path, cls: str) -> list[tuple[np.ndarray, np.ndarray]]:
@@ -489,7 +412,6 @@ def _write_shapes(folder: Path, cls: str, cads: list) -> int:
             folder / f"{cls}_{k}.npz",
             verts=(v @ CAD_TO_CANONICAL.T).astype(np.float32),
             faces=f,
-            occupancy=cad_occupancy(v, f),
         )
     return len(cads)
 

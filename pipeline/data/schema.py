@@ -13,7 +13,7 @@
   (continuous pixel coordinates), ``cam_qw, cam_qx, cam_qy, cam_qz``, ``shape_id``
   (str, "" when no 3D ground truth), ``truncated``/``occluded``/``difficult`` (bool).
 - ``shapes/<shape_id>.npz``: ``verts`` (V, 3) float32 in the canonical frame, ``faces``
-  (F, 3) int64, ``occupancy`` (32, 32, 32) bool (solid, over [-0.5, 0.5]^3).
+  (F, 3) int64 (evaluation voxelises them with :mod:`pipeline.metrics.voxel`).
 - ``masks/<source>/``: segmenter outputs in their own formats (``png``: one
   ``<id>.png`` 0/255 full-image mask per object; ``coco_rle``: ``instances.json``, a
   COCO results list ``[{"image": str, "category": str, "score": float,

@@ -14,16 +14,9 @@ from PIL import Image
 
 from pipeline.data.errors import DataError
 from pipeline.data.masks import encode_rle
-from pipeline.data.pascal3d import (
-    CAD_TO_CANONICAL,
-    CAD_TO_DRC,
-    cad_occupancy,
-    import_pascal3d,
-    pascal_camera,
-    regrid,
-    voxelize_surface_fill,
-)
+from pipeline.data.pascal3d import CAD_TO_CANONICAL, import_pascal3d, pascal_camera
 from pipeline.geometry import quaternion_from_euler, quaternion_to_matrix
+from pipeline.metrics.voxel import pascal3d_axis_remap, voxelize_surface_fill
 
 torch.set_num_threads(1)
 
@@ -292,41 +285,35 @@ def test_import_splits_filters_and_camera(p3d, tmp_path):
     )
 
 
-def test_shapes_in_canonical_frame_with_protocol_occupancy(p3d, tmp_path):
+@pytest.mark.parametrize("k", [0, 1])
+def test_shapes_in_canonical_frame_voxelise_as_the_protocol(k, p3d, tmp_path):
     import_pascal3d(p3d, "car", "test", tmp_path / "col")
-    z = np.load(tmp_path / "col" / "shapes" / "car_0.npz")
-    v, f = box_mesh(BOXES[0])
+    z = np.load(tmp_path / "col" / "shapes" / f"car_{k}.npz")
+    assert sorted(z.files) == ["faces", "verts"]
+    v, f = box_mesh(BOXES[k])
     np.testing.assert_allclose(z["verts"], v @ CAD_TO_CANONICAL.T, rtol=1e-6)
     np.testing.assert_array_equal(z["faces"], f - 1)
-    occ = z["occupancy"]
+    # what evaluation computes: the stored mesh (as evaluate.load_shapes reads it)
+    # voxelised in our frame by metrics/voxel.py
+    occ = voxelize_surface_fill(
+        torch.from_numpy(z["verts"]).float(), torch.from_numpy(z["faces"]).long()
+    ).numpy()
     assert occ.shape == (32, 32, 32) and occ.dtype == bool
-    # ours: x = x_cad in [-0.29, 0.31], y = -z_cad in [-0.26, 0.11], z = y_cad in [-0.41, 0.21]
-    for axis, (lo, hi) in enumerate([(-0.29, 0.31), (-0.26, 0.11), (-0.41, 0.21)]):
+    # ours: x = x_cad, y = -z_cad, z = y_cad
+    (x0, x1), (y0, y1), (z0, z1) = BOXES[k]
+    for axis, (lo, hi) in enumerate([(x0, x1), (-z1, -z0), (y0, y1)]):
         idx = np.flatnonzero(occ.any(axis=tuple(a for a in range(3) if a != axis)))
-        assert idx[0] == math.floor(32 * (lo + 0.5)) and idx[-1] == math.floor(
-            32 * (hi + 0.5)
-        )
-    assert occ[16, 12, 10]  # solid inside (filled)
-    # re-indexing the DRC-frame grid equals voxelising directly in our frame
-    np.testing.assert_array_equal(
-        occ, voxelize_surface_fill(v @ CAD_TO_CANONICAL.T, f - 1)
-    )
-
-
-def test_regrid_and_cross_check_with_metrics_voxeliser():
-    rng = np.random.default_rng(0)
-    occ = rng.random((8, 8, 8)) > 0.5
-    A = CAD_TO_CANONICAL @ CAD_TO_DRC.T
-    g = regrid(occ, A)
-    i, j, k = 1, 2, 6
-    assert g[i, j, k] == occ[7 - k, i, 7 - j]  # module docstring, R = 8
-    assert np.array_equal(regrid(g, A.T), occ)
-    voxel = pytest.importorskip("pipeline.metrics.voxel")
-    v, f = box_mesh(((-0.31, 0.27), (-0.43, 0.22), (-0.12, 0.26)))
-    drc = voxel.voxelize_surface_fill(
-        voxel.pascal3d_axis_remap(torch.from_numpy(v)), torch.from_numpy(f - 1)
-    )
-    np.testing.assert_array_equal(regrid(drc.numpy(), A), cad_occupancy(v, f - 1))
+        assert idx[0] == math.floor(32 * (lo + 0.5))
+        assert idx[-1] == math.floor(32 * (hi + 0.5))
+    assert occ[16, 12 if k == 0 else 16, 10 if k == 0 else 16]  # solid inside
+    # the DRC protocol voxelises the remapped CAD (module docstring): our grid is
+    # its grid re-indexed, occ[i, j, k] = occ_drc[31 - k, i, 31 - j]
+    occ_drc = voxelize_surface_fill(
+        pascal3d_axis_remap(torch.from_numpy(v)), torch.from_numpy(f - 1)
+    ).numpy()
+    i, j, kk = np.meshgrid(*(np.arange(32),) * 3, indexing="ij")
+    np.testing.assert_array_equal(occ, occ_drc[31 - kk, i, 31 - j])
+    assert occ.sum() == occ_drc.sum() > 0
 
 
 def _coco_masks(root, p3d, df):
