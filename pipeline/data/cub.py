@@ -52,7 +52,6 @@ are absolute (images are not copied). ``id`` = the image file stem.
 
 from __future__ import annotations
 
-import logging
 import os
 from collections.abc import Iterable
 from pathlib import Path
@@ -78,8 +77,6 @@ from pipeline.data.matlab import (
 )
 from pipeline.data.schema import FORMAT_VERSION
 from pipeline.geometry.quaternion import matrix_to_quaternion
-
-logger = logging.getLogger(__name__)
 
 # X_ours = SFM_TO_CANONICAL @ X_sfm (see the module docstring).
 SFM_TO_CANONICAL = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])

@@ -79,7 +79,6 @@ always 0) we include theta: the in-plane rotation is part of the annotation.
 from __future__ import annotations
 
 import hashlib
-import logging
 import math
 import os
 from collections.abc import Iterable
@@ -108,8 +107,6 @@ from pipeline.data.matlab import (
 )
 from pipeline.data.schema import P3D_CLASSES
 from pipeline.geometry.quaternion import matrix_to_quaternion
-
-logger = logging.getLogger(__name__)
 
 # X_ours = CAD_TO_CANONICAL @ X_cad (module docstring).
 CAD_TO_CANONICAL = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
