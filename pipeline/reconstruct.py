@@ -57,6 +57,7 @@ import torch
 from PIL import Image, ImageOps, UnidentifiedImageError
 
 from pipeline.atomic import atomic_dir
+from pipeline.data import boxes
 from pipeline.evaluate import render_turntable
 from pipeline.geometry import hamilton_product, quaternion_to_euler
 from pipeline.model import MCMR
@@ -239,9 +240,7 @@ def mask_bbox(
     mask: np.ndarray, name: str = "mask"
 ) -> tuple[float, float, float, float]:
     """Tight bbox (x0, y0, x1, y1) of a binary mask, continuous pixel coordinates."""
-    from pipeline.data.masks import mask_bbox as tight_box  # lazy: pulls in pandas
-
-    box = tight_box(np.asarray(mask, dtype=bool))
+    box = boxes.mask_bbox(np.asarray(mask, dtype=bool))
     if box is None:
         raise ReconstructError(f"{name}: mask is empty")
     return box
@@ -256,10 +255,10 @@ def crop_image(
 ) -> tuple[torch.Tensor, tuple[float, float, float, float]]:
     """Square crop around ``bbox`` as preprocessing makes it, zero fill outside.
 
-    The box is :func:`pipeline.data.preprocess.square_box` (padded by
-    ``pad_factor``, squared, whole pixels); the crop is PIL's antialiased bilinear
-    resize of the 8-bit image, as in preprocessing, so crop pixel centre ``j`` lies
-    at source ``x0 + (j + 0.5) * side / size``.
+    The box is :func:`pipeline.data.boxes.square_box` (padded by ``pad_factor``,
+    squared, whole pixels); the crop is :func:`pipeline.data.boxes.crop_square` of
+    the 8-bit image (PIL's antialiased bilinear resize), the function preprocessing
+    uses, so crop pixel centre ``j`` lies at source ``x0 + (j + 0.5) * side / size``.
 
     Args:
         image: (H, W, 3) uint8, or float in [0, 1] (quantised to 8 bits, like the
@@ -275,8 +274,6 @@ def crop_image(
     Raises:
         ReconstructError: a non-finite or empty bbox, or one that misses the image.
     """
-    from pipeline.data.preprocess import square_box  # lazy: pulls in pandas
-
     image = np.asarray(image)
     if image.ndim != 3 or image.shape[-1] != 3:
         raise ReconstructError(
@@ -299,12 +296,12 @@ def crop_image(
         raise ReconstructError(
             f"{name}: bbox {tuple(bbox)} lies outside the {w} x {h} image"
         )
-    box = square_box((x0, y0, x1, y1), pad_factor)
+    box = boxes.square_box((x0, y0, x1, y1), pad_factor)
     if image.dtype != np.uint8:
         image = (np.clip(image, 0, 1) * 255 + 0.5).astype(np.uint8)
     pil = Image.fromarray(np.ascontiguousarray(image), mode="RGB")
-    crop = pil.crop(box).resize((size, size), Image.BILINEAR, reducing_gap=3.0)
-    out = torch.from_numpy(np.asarray(crop).copy()).permute(2, 0, 1).float() / 255.0
+    crop = boxes.crop_square(pil, box, size)  # (R, R, 3)
+    out = torch.from_numpy(crop.copy()).permute(2, 0, 1).float() / 255.0
     return out, tuple(float(b) for b in box)
 
 

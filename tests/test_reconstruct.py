@@ -21,7 +21,7 @@ from PIL import Image
 from pipeline import reconstruct as R
 from pipeline.__main__ import main
 from pipeline.checkpoint import FORMAT_VERSION, load_model, save_checkpoint
-from pipeline.data.preprocess import square_box
+from pipeline.data.boxes import square_box
 from pipeline.geometry import project, sphere_uv
 from pipeline.model import MCMR
 from pipeline.render import sample_texture

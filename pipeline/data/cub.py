@@ -80,7 +80,7 @@ from pipeline.data.io import (
     write_mask,
 )
 from pipeline.atomic import atomic_dir, write_json
-from pipeline.data.masks import apply_bbox_rule
+from pipeline.data.boxes import apply_bbox_rule
 from pipeline.data.schema import FORMAT_VERSION, SPLITS
 from pipeline.geometry.quaternion import matrix_to_quaternion
 

@@ -103,6 +103,7 @@ from pipeline.data.io import (
     write_mask,
 )
 from pipeline.atomic import atomic_dir, write_json
+from pipeline.data.boxes import box_iou, box_pixels, mask_bbox
 from pipeline.data.schema import FORMAT_VERSION
 
 if TYPE_CHECKING:
@@ -178,55 +179,6 @@ COCO_TO_PASCAL = {
 # ----------------------------------------------------------------------------- rules
 
 
-def mask_bbox(mask: np.ndarray) -> tuple[float, float, float, float] | None:
-    """Tight continuous box (x0, y0, x1, y1) of a (H, W) bool mask; None if empty."""
-    rows = np.flatnonzero(mask.any(axis=1))
-    if rows.size == 0:
-        return None
-    cols = np.flatnonzero(mask.any(axis=0))
-    return (float(cols[0]), float(rows[0]), float(cols[-1] + 1), float(rows[-1] + 1))
-
-
-def box_iou(a, b) -> float:
-    """IoU of two continuous boxes (x0, y0, x1, y1).
-
-    On integer pixel boxes this equals the official inclusive ``+1`` convention.
-    """
-    ix = max(0.0, min(a[2], b[2]) - max(a[0], b[0]))
-    iy = max(0.0, min(a[3], b[3]) - max(a[1], b[1]))
-    inter = ix * iy
-    union = (a[2] - a[0]) * (a[3] - a[1]) + (b[2] - b[0]) * (b[3] - b[1]) - inter
-    return inter / union if union > 0 else 0.0
-
-
-def apply_bbox_rule(bbox, mask: np.ndarray, threshold: float = 0.5):
-    """The official bbox check: if IoU(mask box, annotated box) < ``threshold`` the
-    mask's box replaces the annotated one.
-
-    Args:
-        bbox: (x0, y0, x1, y1) continuous annotated box.
-        mask: (H, W) bool, non-empty.
-
-    Returns:
-        (box, replaced): the box to use and whether it was replaced.
-    """
-    mb = mask_bbox(mask)
-    if mb is None:
-        return tuple(bbox), False
-    if box_iou(mb, bbox) < threshold:
-        return mb, True
-    return tuple(bbox), False
-
-
-def _box_pixels(bbox, height: int, width: int) -> np.ndarray:
-    """(H, W) bool: pixels whose centre lies inside the continuous box."""
-    xs = np.arange(width) + 0.5
-    ys = np.arange(height) + 0.5
-    inx = (xs >= bbox[0]) & (xs <= bbox[2])
-    iny = (ys >= bbox[1]) & (ys <= bbox[3])
-    return iny[:, None] & inx[None, :]
-
-
 def choose_instance(
     instances: list[np.ndarray],
     bbox,
@@ -291,7 +243,7 @@ def contained_instance(instances: list[np.ndarray], bbox) -> int | None:
     if not instances:
         return None
     h, w = instances[0].shape
-    in_box = _box_pixels(bbox, h, w)
+    in_box = box_pixels(bbox, h, w)
     box_area = max((bbox[2] - bbox[0]) * (bbox[3] - bbox[1]), 1e-9)
     best, best_out = None, None
     for i, m in enumerate(instances):

@@ -111,7 +111,8 @@ from pipeline.data.io import (
     write_manifest,
 )
 from pipeline.atomic import atomic_dir, write_json
-from pipeline.data.masks import apply_bbox_rule, detect_mask_format, import_masks
+from pipeline.data.boxes import apply_bbox_rule
+from pipeline.data.masks import detect_mask_format, import_masks
 from pipeline.data.schema import P3D_CLASSES
 from pipeline.geometry.quaternion import matrix_to_quaternion
 

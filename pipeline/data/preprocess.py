@@ -27,7 +27,6 @@ output intact.
 from __future__ import annotations
 
 import logging
-import math
 import os
 import time
 from collections import Counter
@@ -54,32 +53,11 @@ from pipeline.data.io import (
     write_manifest,
 )
 from pipeline.atomic import AtomicDir, write_json
-from pipeline.data.masks import apply_bbox_rule
+from pipeline.data.boxes import apply_bbox_rule, crop_square, square_box
 from pipeline.data.schema import CROP_COLUMNS, FORMAT_VERSION, SOURCE_COLUMNS, SPLITS
 from pipeline.geometry.camera import crop_camera
 
 logger = logging.getLogger(__name__)
-
-
-def square_box(bbox, pad_factor: float) -> tuple[int, int, int, int]:
-    """Padded square crop box, whole pixels (official ``perturb_bbox`` + ``square_bbox``).
-
-    Args:
-        bbox: (x0, y0, x1, y1) continuous source pixels.
-        pad_factor: each side moves out by ``pad_factor`` times the box width (x) or
-            height (y).
-
-    Returns:
-        (x0, y0, x1, y1) ints with x1 - x0 == y1 - y0 >= 1; may leave the image.
-    """
-    x0, y0, x1, y1 = (float(v) for v in bbox)
-    w, h = x1 - x0, y1 - y0
-    x0, x1 = x0 - pad_factor * w, x1 + pad_factor * w
-    y0, y1 = y0 - pad_factor * h, y1 + pad_factor * h
-    side = max(1, math.floor(max(x1 - x0, y1 - y0) + 0.5))
-    bx = math.floor((x0 + x1) / 2 - side / 2 + 0.5)
-    by = math.floor((y0 + y1) / 2 - side / 2 + 0.5)
-    return bx, by, bx + side, by + side
 
 
 class _Crop(NamedTuple):
@@ -138,19 +116,11 @@ def _crop_one(
             reason="image_size_mismatch",
         )
     box = square_box(bbox, pad)
-    crop = img.crop(box).resize((size, size), Image.BILINEAR, reducing_gap=3.0)
-    mcrop = (
-        Image.fromarray(mask.astype(np.uint8), mode="L")
-        .crop(box)
-        .resize((size, size), Image.NEAREST)
-    )
-    return _Crop(
-        np.asarray(crop).transpose(2, 0, 1),
-        np.asarray(mcrop)[None],
-        bbox,
-        box,
-        replaced,
-    )
+    crop = crop_square(img, box, size)  # (R, R, 3)
+    mcrop = crop_square(
+        Image.fromarray(mask.astype(np.uint8), mode="L"), box, size, nearest=True
+    )  # (R, R)
+    return _Crop(crop.transpose(2, 0, 1), mcrop[None], bbox, box, replaced)
 
 
 def _mask_drops(masks_dir: Path) -> tuple[dict[str, str], str | None]:

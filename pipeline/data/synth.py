@@ -69,7 +69,7 @@ from tqdm import tqdm
 from pipeline.atomic import atomic_dir
 from pipeline.config import SynthParams
 from pipeline.data import schema
-from pipeline.data.masks import mask_bbox
+from pipeline.data.boxes import mask_bbox
 from pipeline.data.synth_birds import bird_colours, build_bird
 from pipeline.data.synth_parts import Shape, assemble, occupancy
 from pipeline.data.synth_shapes import P3D_SUBTYPE_NAMES, build_p3d

@@ -13,8 +13,6 @@ from PIL import Image
 from pipeline.config import RealDataParams
 from pipeline.data.io import DataError, manifest_frame
 from pipeline.data.masks import (
-    apply_bbox_rule,
-    box_iou,
     choose_instance,
     contained_instance,
     detect_mask_format,
@@ -23,7 +21,6 @@ from pipeline.data.masks import (
     gt_mask_chain,
     import_masks,
     import_masks_with_fallback,
-    mask_bbox,
     rasterize_polygons,
     voc_object_mask,
 )
@@ -82,19 +79,6 @@ def make_collection(root, objects, keypoints=None):
 
 def read_png(p):
     return np.asarray(Image.open(p)) > 127
-
-
-def test_boxes_and_bbox_rule():
-    assert box_iou((0, 0, 2, 2), (1, 1, 3, 3)) == pytest.approx(1 / 7)
-    # inclusive 0-based pixel boxes [0..1] and [1..2] (official +1 convention) = the same
-    assert mask_bbox(rect(3, 4, 10, 12)) == (3.0, 4.0, 10.0, 12.0)
-    assert mask_bbox(np.zeros((4, 4), bool)) is None
-    m = rect(10, 10, 20, 20)
-    assert apply_bbox_rule((9, 9, 21, 21), m) == ((9, 9, 21, 21), False)  # IoU 0.69
-    assert apply_bbox_rule((0, 0, 12, 12), m) == (
-        (10.0, 10.0, 20.0, 20.0),
-        True,
-    )  # IoU 0.02
 
 
 def test_choose_instance_rules():

@@ -13,7 +13,8 @@ from PIL import Image
 
 from pipeline.data import preprocess as prep
 from pipeline.data.io import DataError, manifest_frame
-from pipeline.data.preprocess import preprocess, square_box
+from pipeline.data.boxes import square_box
+from pipeline.data.preprocess import preprocess
 from pipeline.data.schema import CROP_COLUMNS, SOURCE_COLUMNS
 from pipeline.geometry import quaternion_to_matrix
 
