@@ -68,15 +68,11 @@ of ground-truth sources (VOC > SBD > CMR, :func:`gt_mask_chain` from ``data.real
 that yields a mask, then the segmenter's; test objects take ground truth only and
 are dropped without it (``no_gt_mask_for_test``). ``meta.json`` records which
 source won for each object.
-
-Optional: :func:`generate_maskrcnn_masks` runs torchvision's Mask R-CNN with a local
-state dict and writes ``instances.json`` in the ``coco_rle`` format above.
 """
 
 from __future__ import annotations
 
 import glob
-import json
 import logging
 import os
 import re
@@ -1389,127 +1385,3 @@ def _voc_mask(r, voc_dir: Path, size: tuple[int, int], miss) -> np.ndarray | Non
     if m is None:
         miss("no_instance")
     return m
-
-
-# ----------------------------------------------------------------------------- Mask R-CNN
-
-
-def generate_maskrcnn_masks(
-    collection_dir: str | os.PathLike,
-    weights: str | os.PathLike,
-    out_dir: str | os.PathLike,
-    *,
-    category_map: Mapping[str, str] | None = None,
-    score_threshold: float = 0.05,
-    device: str = "cpu",
-    progress: bool = False,
-    **model_kwargs: Any,
-) -> Path:
-    """Run torchvision's Mask R-CNN over the collection's images (optional step).
-
-    The model is ``maskrcnn_resnet50_fpn(weights=None, weights_backbone=None)`` with
-    a local state dict loaded by ``torch.load(weights, weights_only=True)`` (no
-    download). Labels are COCO ids (:data:`COCO_NAMES`), mapped through
-    ``category_map`` (default :data:`COCO_TO_PASCAL`, ``"*"`` = every other label) to
-    the collection's categories; detections of other classes are dropped. Feed the
-    result to :func:`import_masks` with ``fmt="coco_rle"`` (which applies the 0.5
-    score threshold and the instance choice).
-
-    Args:
-        collection_dir: source collection.
-        weights: a torchvision Mask R-CNN state dict file.
-        out_dir: written atomically: ``instances.json`` + ``meta.json``.
-        category_map: COCO name -> collection category.
-        score_threshold: detections below are not written.
-        device: torch device.
-        progress: tqdm bar.
-        **model_kwargs: passed to the constructor (``min_size``, ``max_size``,
-            ``box_score_thresh`` ...).
-
-    Returns:
-        ``out_dir``.
-    """
-    import torch
-    from torchvision.models.detection import maskrcnn_resnet50_fpn
-    from tqdm import tqdm
-
-    from pipeline.data.io import read_image
-
-    collection_dir = Path(collection_dir)
-    weights = Path(weights)
-    df = read_manifest(collection_dir / "manifest.parquet")
-    known = set(df["category"].astype(str))
-    if not weights.is_file():
-        raise DataError(
-            weights,
-            None,
-            "weights",
-            "missing Mask R-CNN weights file",
-            reason="missing_file",
-        )
-    try:
-        state = torch.load(weights, map_location="cpu", weights_only=True)
-    except Exception as e:  # noqa: BLE001 (any unpickling failure)
-        raise DataError(
-            weights,
-            None,
-            "weights",
-            f"unreadable state dict ({type(e).__name__}: {e})",
-            reason="unreadable_file",
-        ) from None
-    model = maskrcnn_resnet50_fpn(weights=None, weights_backbone=None, **model_kwargs)
-    try:
-        model.load_state_dict(state)
-    except (RuntimeError, TypeError) as e:
-        raise DataError(
-            weights,
-            None,
-            "weights",
-            f"state dict does not fit maskrcnn_resnet50_fpn ({e})",
-            reason="unreadable_file",
-        ) from None
-    model.eval().to(device)
-    cmap = COCO_TO_PASCAL if category_map is None else category_map
-    out: list[dict] = []
-    images = sorted(set(df["image"].astype(str)))
-    with torch.inference_mode():
-        for im in tqdm(images, desc="maskrcnn", disable=not progress):
-            arr = read_image(resolve_image(collection_dir, im), repr(im))
-            x = (
-                torch.from_numpy(arr.copy())
-                .permute(2, 0, 1)
-                .float()
-                .div(255)
-                .to(device)
-            )
-            pred = model([x])[0]
-            for label, score, m in zip(
-                pred["labels"].tolist(), pred["scores"].tolist(), pred["masks"]
-            ):
-                name = COCO_NAMES.get(int(label), f"coco_{int(label)}")
-                cat = name if name in known else cmap.get(name, cmap.get("*"))
-                if cat not in known or score < score_threshold:
-                    continue
-                seg = encode_rle((m[0] > 0.5).cpu().numpy())
-                out.append(
-                    {
-                        "image": im,
-                        "category": cat,
-                        "score": float(score),
-                        "segmentation": seg,
-                    }
-                )
-    with atomic_dir(out_dir) as tmp:
-        (tmp / "instances.json").write_text(json.dumps(out))
-        write_json(
-            tmp / "meta.json",
-            {
-                "format_version": FORMAT_VERSION,
-                "model": "maskrcnn_resnet50_fpn",
-                "weights": str(weights),
-                "images": len(images),
-                "instances": len(out),
-                "score_threshold": score_threshold,
-            },
-        )
-    return Path(out_dir)

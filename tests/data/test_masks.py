@@ -7,7 +7,6 @@ import json
 
 import numpy as np
 import pytest
-import torch
 from PIL import Image
 
 from pipeline.config import RealDataParams
@@ -17,15 +16,12 @@ from pipeline.data.masks import (
     contained_instance,
     detect_mask_format,
     encode_rle,
-    generate_maskrcnn_masks,
     gt_mask_chain,
     import_masks,
     import_masks_with_fallback,
     rasterize_polygons,
     voc_object_mask,
 )
-
-torch.set_num_threads(1)
 
 W, H = 40, 30
 
@@ -307,49 +303,6 @@ def test_bad_arguments(tmp_path):
         match=r"record 't1': field category: 'thing' is not a PASCAL VOC class",
     ):
         import_masks(col2, "gt", "voc", tmp_path, tmp_path / "out")
-
-
-@pytest.mark.slow
-def test_maskrcnn_generation_plumbing(tmp_path):
-    from torchvision.models.detection import maskrcnn_resnet50_fpn
-
-    col = make_collection(
-        tmp_path / "col", [{"id": "o1", "image": "i1", "bbox": (5, 5, 25, 25)}]
-    )
-    torch.manual_seed(0)
-    weights = tmp_path / "maskrcnn.pt"
-    torch.save(
-        maskrcnn_resnet50_fpn(weights=None, weights_backbone=None).state_dict(), weights
-    )
-    out = generate_maskrcnn_masks(
-        col,
-        weights,
-        tmp_path / "det",
-        category_map={"*": "car"},
-        score_threshold=0.0,
-        min_size=32,
-        max_size=48,
-        box_score_thresh=0.0,
-        box_detections_per_img=5,
-    )
-    inst = json.loads((out / "instances.json").read_text())
-    assert isinstance(inst, list) and len(inst) <= 5
-    for e in inst:
-        assert (
-            e["image"] == "images/i1.png"
-            and e["category"] == "car"
-            and e["segmentation"]["size"] == [H, W]
-        )
-    meta = import_masks(
-        col, "maskrcnn", "coco_rle", out, tmp_path / "masks", score_threshold=0.0
-    )
-    assert meta["objects"] == 1 and meta["written"] + sum(meta["dropped"].values()) == 1
-    bad = tmp_path / "bad.pt"
-    torch.save({"nope": torch.zeros(1)}, bad)
-    with pytest.raises(
-        DataError, match=r"bad\.pt: field weights: state dict does not fit"
-    ):
-        generate_maskrcnn_masks(col, bad, tmp_path / "det2")
 
 
 # --------------------------------------------------------------------- SBD and CMR
