@@ -1,10 +1,4 @@
-"""Object masks: segmenter outputs -> one full-image PNG per annotated object.
-
-``import_masks(collection_dir, source, fmt, masks_dir, out_dir)`` reads segmenter
-outputs for the objects of a source collection and writes ``out_dir/<id>.png``
-(0/255, the source image's size) plus ``out_dir/meta.json`` (counts, dropped and
-skipped objects by reason, and their ids, so :func:`pipeline.data.preprocess.preprocess`
-can tell an officially dropped object from a missing file).
+"""Mask inputs: one reader per format, format detection and folder checks.
 
 Input formats (``fmt``):
 
@@ -40,51 +34,22 @@ Input formats (``fmt``):
   follows the VOC record); when the id has no index or the file no ``voc_rec_id``:
   every polygon of the image (the official rule, which ignores ``voc_rec_id``).
 
-Choosing the instance of an annotated object (official ``preprocess_masks_*.py``):
-
-- with keypoints (``keypoints.json`` of the collection, at least 2 inside the
-  image): the **union** of the instances of the object's class that contain at
-  least ``num_kps // 2`` of its in-image keypoints (visibility ignored, as official);
-- without keypoints (our synthetic data, or fewer than 2 in the image): the single
-  instance whose mask bounding box has the highest IoU with the annotated box,
-  accepted if that IoU is > 0.5 (our rule; the official code always has keypoints);
-- only detections with ``score >= score_threshold`` (0.5, the official detector
-  threshold) are considered; no instance -> the object is dropped (``no_instance``),
-  an empty mask -> dropped (``empty_mask``): the official loaders skip both.
-- VOC (official ``preprocess_VOC_masks.py``): only clean (not truncated / occluded /
-  difficult) objects; an instance of the right class is accepted if, after a 3x3,
-  2-iteration dilation, at least 95 % of its area lies inside the annotated box and
-  its (dilated) area exceeds 20 % of the box area; among the accepted the one with the
-  smallest area outside the box wins; the saved mask is the instance dilated once
-  (3x3) to cover VOC's void boundary.
-- SBD and CMR (official ``preprocess_VOC_hariharan_masks.py`` /
-  ``preprocess_VOC_cmr_masks.py``): the same containment rule on the undilated
-  instances (:func:`contained_instance`), the winner saved as is; SBD, like VOC,
-  only for clean objects.
-
-Ground-truth precedence (official ``datasets/pascal3d/dataset.py``):
-:func:`import_masks_with_fallback` takes, per object, the first of an ordered chain
-of ground-truth sources (VOC > SBD > CMR, :func:`gt_mask_chain` from ``data.real``)
-that yields a mask, then the segmenter's; test objects take ground truth only and
-are dropped without it (``no_gt_mask_for_test``). ``meta.json`` records which
-source won for each object.
+How a reader picks the instance of an object: :mod:`pipeline.data.masks.rules`.
 """
 
 from __future__ import annotations
 
 import glob
-import logging
 import os
 import re
 from collections import Counter, defaultdict
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 
 from pipeline.data.io import (
-    BadRecords,
     DataError,
     as_array,
     as_float,
@@ -93,22 +58,16 @@ from pipeline.data.io import (
     has_field,
     load_mat,
     read_json,
-    read_manifest,
     read_mask,
     resolve_image,
-    write_mask,
 )
-from pipeline.atomic import atomic_dir, write_json
-from pipeline.data.boxes import box_iou, box_pixels, mask_bbox
-from pipeline.data.schema import FORMAT_VERSION
-
-if TYPE_CHECKING:
-    from pipeline.config import RealDataParams
-
-logger = logging.getLogger(__name__)
+from pipeline.data.masks.rules import (
+    choose_instance,
+    contained_instance,
+    voc_object_mask,
+)
 
 MASK_FORMATS = ("png", "coco_rle", "detectron2", "voc", "hariharan", "cmr")
-SOURCES = ("maskrcnn", "pointrend", "gt")
 
 # PASCAL VOC class indices (SegmentationClass palette index).
 VOC_CLASSES = (
@@ -172,122 +131,6 @@ COCO_TO_PASCAL = {
 }
 
 
-# ----------------------------------------------------------------------------- rules
-
-
-def choose_instance(
-    instances: list[np.ndarray],
-    bbox,
-    keypoints: np.ndarray | None = None,
-    iou_threshold: float = 0.5,
-) -> np.ndarray | None:
-    """The mask of one annotated object from candidate instances of its class.
-
-    Args:
-        instances: list of (H, W) bool instance masks (already class- and score-filtered).
-        bbox: (x0, y0, x1, y1) continuous annotated box.
-        keypoints: (K, 2+) float continuous (u, v[, vis]) keypoints, or None.
-        iou_threshold: minimum box IoU of the bbox rule (strictly greater).
-
-    Returns:
-        (H, W) bool, or None when no instance qualifies.
-    """
-    if not instances:
-        return None
-    h, w = instances[0].shape
-    if keypoints is not None and len(keypoints):
-        kp = np.asarray(keypoints, dtype=np.float64)[:, :2]
-        inside = (kp[:, 0] > 0) & (kp[:, 0] < w) & (kp[:, 1] > 0) & (kp[:, 1] < h)
-        kp = kp[inside]
-        if len(kp) >= 2:  # the official rule; with 0-1 keypoints num_kps // 2 == 0
-            cols = np.floor(kp[:, 0]).astype(int)
-            rows = np.floor(kp[:, 1]).astype(int)
-            need = len(kp) // 2
-            chosen = [m for m in instances if int(m[rows, cols].sum()) >= need]
-            if not chosen:
-                return None
-            return np.logical_or.reduce(chosen)
-    best, best_iou = None, iou_threshold
-    for m in instances:
-        mb = mask_bbox(m)
-        if mb is None:
-            continue
-        iou = box_iou(mb, bbox)
-        if iou > best_iou:
-            best, best_iou = m, iou
-    return best
-
-
-def contained_instance(instances: list[np.ndarray], bbox) -> int | None:
-    """The official bbox-containment rule of the ground-truth mask sources.
-
-    An instance is accepted if at least 95 % of its area lies inside the annotated
-    box and its area exceeds 20 % of the box area; among the accepted, the one with
-    the smallest area outside the box wins (the first on ties). Official
-    ``preprocess_VOC_masks.py`` (on dilated instances),
-    ``preprocess_VOC_hariharan_masks.py`` and ``preprocess_VOC_cmr_masks.py`` (no
-    dilation).
-
-    Args:
-        instances: list of (H, W) bool candidate masks of the object's class.
-        bbox: (x0, y0, x1, y1) continuous annotated box; a pixel is inside when its
-            centre is.
-
-    Returns:
-        The index of the winner in ``instances``, or None when none is accepted.
-    """
-    if not instances:
-        return None
-    h, w = instances[0].shape
-    in_box = box_pixels(bbox, h, w)
-    box_area = max((bbox[2] - bbox[0]) * (bbox[3] - bbox[1]), 1e-9)
-    best, best_out = None, None
-    for i, m in enumerate(instances):
-        total = int(m.sum())
-        inside = int((m & in_box).sum())
-        if inside < 0.95 * total or total <= 0.2 * box_area:
-            continue
-        outside = total - inside
-        if best_out is None or outside < best_out:
-            best, best_out = i, outside
-    return best
-
-
-def voc_object_mask(
-    seg_object: np.ndarray, seg_class: np.ndarray, class_index: int, bbox
-) -> np.ndarray | None:
-    """The official VOC ``SegmentationObject`` acceptance rule (module docstring).
-
-    Args:
-        seg_object: (H, W) int palette indices, instance ids (0 background, 255 void).
-        seg_class: (H, W) int palette indices, VOC class ids.
-        class_index: the VOC class id of the object.
-        bbox: (x0, y0, x1, y1) continuous annotated box.
-
-    Returns:
-        (H, W) bool (dilated once), or None if no instance is accepted.
-    """
-    from scipy.ndimage import binary_dilation
-
-    k3 = np.ones((3, 3), bool)
-    insts, dilated = [], []
-    for k in np.unique(seg_object):
-        if k == 0 or k == 255:
-            continue
-        inst = seg_object == k
-        cls = seg_class[inst]
-        cls = cls[(cls != 0) & (cls != 255)]
-        if cls.size == 0 or np.bincount(cls).argmax() != class_index:
-            continue
-        insts.append(inst)
-        # the acceptance test runs on the instance dilated twice (official)
-        dilated.append(binary_dilation(inst, structure=k3, iterations=2))
-    best = contained_instance(dilated, bbox)
-    if best is None:
-        return None
-    return binary_dilation(insts[best], structure=k3, iterations=1)
-
-
 def rasterize_polygons(
     polygons: list[np.ndarray], height: int, width: int
 ) -> np.ndarray:
@@ -315,20 +158,6 @@ def rasterize_polygons(
         draw.polygon(xy, fill=1, outline=1)
     return np.asarray(im) > 0
 
-
-# ----------------------------------------------------------------------------- inputs
-
-
-def load_keypoints(collection_dir: str | os.PathLike) -> dict[str, np.ndarray]:
-    """``keypoints.json`` of a collection (``{id: [[u, v, visible], ...]}``,
-    continuous pixel coordinates), or ``{}`` when the collection has none."""
-    path = Path(collection_dir) / "keypoints.json"
-    if not path.is_file():
-        return {}
-    raw = read_json(path, "keypoints")
-    return {k: np.asarray(v, dtype=np.float64).reshape(-1, 3) for k, v in raw.items()}
-
-
 def detect_mask_format(folder: str | os.PathLike) -> str:
     """Guess ``fmt`` from a folder's content (instances.json -> coco_rle, a VOC
     layout -> voc, SBD's inst/ -> hariharan, <class>.mat files -> cmr, another .json
@@ -355,7 +184,6 @@ def detect_mask_format(folder: str | os.PathLike) -> str:
         reason="missing_file",
     )
 
-
 def _decode_rle(seg: Any, file: Any, record: Any) -> np.ndarray:
     import warnings
 
@@ -381,7 +209,6 @@ def _decode_rle(seg: Any, file: Any, record: Any) -> np.ndarray:
             file, record, "segmentation", f"bad RLE ({e})", reason="bad_rle"
         ) from None
 
-
 def encode_rle(mask: np.ndarray) -> dict:
     """(H, W) bool -> COCO compressed RLE ``{"size": [h, w], "counts": str}``."""
     from pycocotools import mask as mask_utils
@@ -391,7 +218,6 @@ def encode_rle(mask: np.ndarray) -> dict:
         "size": [int(v) for v in rle["size"]],
         "counts": rle["counts"].decode("ascii"),
     }
-
 
 def _id_map(value: Any, key: str, file: Any, field: str) -> dict:
     """``{id: value}`` from a dict or a COCO list of dicts (``[{"id", key}]``)."""
@@ -411,7 +237,6 @@ def _id_map(value: Any, key: str, file: Any, field: str) -> dict:
     raise DataError(
         file, None, field, "expected a mapping or a COCO list", reason="bad_mapping"
     )
-
 
 def _load_results(fmt: str, masks_dir: Path, mapping: Any) -> tuple[Path, list[dict]]:
     """Normalise coco_rle / detectron2 results to ``[{"image", "category", "score", "segmentation"}]``."""
@@ -505,7 +330,6 @@ def _load_results(fmt: str, masks_dir: Path, mapping: Any) -> tuple[Path, list[d
         )
     return path, out
 
-
 def _map_category(
     name: str, category_map: Mapping[str, str] | None, known: set[str]
 ) -> str | None:
@@ -514,7 +338,6 @@ def _map_category(
     cmap = COCO_TO_PASCAL if category_map is None else category_map
     mapped = cmap.get(name, cmap.get("*"))
     return mapped if mapped in known else None
-
 
 class _ImageIndex:
     """Match an image string of a results file to the manifest's image strings."""
@@ -536,10 +359,6 @@ class _ImageIndex:
         if full in self.key:
             return self.key[full]
         return self.by_name.get(Path(image).name)
-
-
-# ----------------------------------------------------------------------------- sources
-
 
 def check_mask_folder(fmt: str, folder: str | os.PathLike, field: str) -> Path:
     """Check that a ground-truth mask folder exists and has the layout of ``fmt``.
@@ -577,7 +396,6 @@ def check_mask_folder(fmt: str, folder: str | os.PathLike, field: str) -> Path:
         return d
     raise DataError(d, None, field, msg, reason="missing_file")
 
-
 def _sbd_inst_dir(folder: Path) -> Path | None:
     """SBD's ``inst/`` under ``folder`` (or ``folder/dataset``), None if absent."""
     for d in (folder / "inst", folder / "dataset" / "inst"):
@@ -585,11 +403,9 @@ def _sbd_inst_dir(folder: Path) -> Path | None:
             return d
     return None
 
-
 def _with_record(err: DataError, record: Any) -> DataError:
     """The same error naming ``record`` (file-level readers do not know it)."""
     return DataError(err.file, record, err.field, err.message, err.reason)
-
 
 def _voc_class_id(r, folder: Path) -> int:
     if r.category not in VOC_CLASSES[1:]:
@@ -602,7 +418,6 @@ def _voc_class_id(r, folder: Path) -> int:
         )
     return VOC_CLASSES.index(r.category)
 
-
 def _p3d_object_index(r) -> int | None:
     """The 1-based Pascal3D+ object index of a PASCAL-image row, None otherwise.
 
@@ -613,7 +428,6 @@ def _p3d_object_index(r) -> int | None:
     stem = re.escape(Path(r.image).stem)
     m = re.fullmatch(rf"{re.escape(r.category)}_pascal_{stem}_(\d+)", str(r.id))
     return int(m.group(1)) if m else None
-
 
 class _MaskSource:
     """The per-object masks of one ``(fmt, folder)`` input.
@@ -757,7 +571,6 @@ class _MaskSource:
             return None
         return insts[best]
 
-
 def _read_sbd_inst(
     path: Path, record: Any, size: tuple[int, int]
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -815,7 +628,6 @@ def _read_sbd_inst(
         )
     return seg.astype(np.int64), cats.astype(np.int64)
 
-
 def _entries(value: Any, n: int, path: Path, record: Any, field: str) -> list:
     """A struct-of-arrays field (a MATLAB cell / vector of n entries) as a list."""
     if n == 1 and not (isinstance(value, np.ndarray) and value.dtype == object):
@@ -834,7 +646,6 @@ def _entries(value: Any, n: int, path: Path, record: Any, field: str) -> list:
             reason="bad_value",
         )
     return out
-
 
 def _read_cmr(path: Path, record: Any) -> dict:
     """CMR ``<class>.mat`` -> ``{"path", "images": {voc_image_id: [(label, rec_id,
@@ -897,7 +708,6 @@ def _read_cmr(path: Path, record: Any) -> dict:
         images[image_id].append((label, rec, px, py))
     return {"path": path, "images": dict(images)}
 
-
 def _cmr_polygons(px: Any, py: Any, path: Path, record: str) -> list[np.ndarray]:
     """One CMR object's ``poly_x`` / ``poly_y`` -> list of (P, 2) float polygons.
 
@@ -939,380 +749,6 @@ def _cmr_polygons(px: Any, py: Any, path: Path, record: str) -> list[np.ndarray]
         out.append(np.stack([x, y], axis=1))  # (P, 2)
     return out
 
-
-# ----------------------------------------------------------------------------- import
-
-
-def _unique_rows(df, man_path: Path, bad: BadRecords) -> list:
-    seen: set[str] = set()
-    rows = []
-    for r in df.itertuples(index=False):
-        if r.id in seen:
-            bad(
-                DataError(
-                    man_path, repr(r.id), "id", "duplicate id", reason="duplicate_id"
-                )
-            )
-            continue
-        seen.add(r.id)
-        rows.append(r)
-    return rows
-
-
-def _check_choice(value: str, known: Sequence[str], field: str, what: str, where: Path) -> None:
-    """``value`` must be one of ``known`` (``field`` = ``source`` or ``fmt``)."""
-    if value not in known:
-        raise DataError(
-            where,
-            None,
-            field,
-            f"unknown mask {what} {value!r} (known: {list(known)})",
-            reason="bad_argument",
-        )
-
-
-def import_masks(
-    collection_dir: str | os.PathLike,
-    source: str,
-    fmt: str,
-    masks_dir: str | os.PathLike,
-    out_dir: str | os.PathLike,
-    *,
-    mapping: Any = None,
-    category_map: Mapping[str, str] | None = None,
-    score_threshold: float = 0.5,
-    on_bad_record: str = "error",
-    progress: bool = False,
-) -> dict:
-    """Turn segmenter outputs into one ``<id>.png`` per object of a source collection.
-
-    Args:
-        collection_dir: source collection (``manifest.parquet``, optional ``keypoints.json``).
-        source: ``maskrcnn``, ``pointrend`` or ``gt`` (recorded in ``meta.json``).
-        fmt: one of :data:`MASK_FORMATS` (module docstring).
-        masks_dir: the segmenter outputs (for ``voc``: the VOC2012 folder; for
-            ``hariharan``: SBD's ``dataset`` folder or ``masks_hariharan``; for ``cmr``:
-            the folder of ``<class>.mat``).
-        out_dir: written atomically: ``<id>.png`` (0/255, source image size) + ``meta.json``.
-        mapping: detectron2 only: image / category id mapping (dict or JSON path).
-        category_map: result category name -> collection category (default
-            :data:`COCO_TO_PASCAL`; ``"*"`` maps every other name).
-        score_threshold: minimum detection score.
-        on_bad_record: ``error`` or ``skip`` for bad records (mask of the wrong size,
-            bad RLE, unreadable PNG, ...).
-        progress: show a tqdm bar.
-
-    Returns:
-        The ``meta.json`` dict.
-
-    Raises:
-        DataError: bad input (file, record and field named), unless skipped.
-    """
-    from tqdm import tqdm
-
-    collection_dir, masks_dir = Path(collection_dir), Path(masks_dir)
-    _check_choice(source, SOURCES, "source", "source", masks_dir)
-    _check_choice(fmt, MASK_FORMATS, "fmt", "format", masks_dir)
-    if not masks_dir.is_dir():
-        raise DataError(
-            masks_dir, None, None, "mask folder does not exist", reason="missing_file"
-        )
-    if fmt in ("hariharan", "cmr"):
-        check_mask_folder(fmt, masks_dir, "masks_dir")
-    man_path = collection_dir / "manifest.parquet"
-    df = read_manifest(man_path)
-    keypoints = load_keypoints(collection_dir)
-    bad = BadRecords(on_bad_record, f"import_masks {source}")
-    dropped: Counter[str] = Counter()
-    dropped_ids: dict[str, list[str]] = defaultdict(list)
-    skipped_ids: list[str] = []
-    written = 0
-
-    rows = _unique_rows(df, man_path, bad)
-    reader = _MaskSource(
-        fmt,
-        masks_dir,
-        collection_dir,
-        [r.image for r in rows],
-        set(df["category"].astype(str)),
-        mapping=mapping,
-        category_map=category_map,
-        score_threshold=score_threshold,
-        keypoints=keypoints,
-    )
-    rows.sort(key=lambda r: r.image)  # decode each image's instances once
-
-    def drop(rid: str, reason: str) -> None:
-        dropped[reason] += 1
-        dropped_ids[reason].append(rid)
-
-    with atomic_dir(out_dir) as tmp:
-        for r in tqdm(rows, desc=f"masks {source}", disable=not progress):
-            try:
-                mask = reader(r, lambda reason, rid=r.id: drop(rid, reason))
-            except DataError as err:
-                bad(err)
-                skipped_ids.append(r.id)
-                continue
-            if mask is None:
-                continue
-            if not mask.any():
-                drop(r.id, "empty_mask")
-                continue
-            write_mask(tmp / f"{r.id}.png", mask)
-            written += 1
-        meta = {
-            "format_version": FORMAT_VERSION,
-            "source": source,
-            "fmt": fmt,
-            "collection": str(collection_dir),
-            "masks_dir": str(masks_dir),
-            "score_threshold": score_threshold,
-            "objects": len(rows),
-            "written": written,
-            "dropped": dict(sorted(dropped.items())),
-            "dropped_ids": {k: sorted(v) for k, v in sorted(dropped_ids.items())},
-            "skipped_ids": sorted(skipped_ids),
-            **bad.summary(),
-        }
-        if reader.stats:
-            meta["match_stats"] = dict(sorted(reader.stats.items()))
-        write_json(tmp / "meta.json", meta)
-    logger.info(
-        "import_masks %s: %d written, dropped %s, skipped %d",
-        source,
-        written,
-        dict(dropped),
-        bad.total,
-    )
-    return meta
-
-
-def import_masks_with_fallback(
-    collection_dir: str | os.PathLike,
-    source: str,
-    chain: Sequence[tuple[str, str | os.PathLike]],
-    out_dir: str | os.PathLike,
-    *,
-    segmenter: tuple[str, str | os.PathLike] | None = None,
-    gt_only_splits: Sequence[str] = ("test",),
-    mapping: Any = None,
-    category_map: Mapping[str, str] | None = None,
-    score_threshold: float = 0.5,
-    on_bad_record: str = "error",
-    progress: bool = False,
-) -> dict:
-    """Per object, the mask of the first source that has one (official precedence).
-
-    The official loader (``datasets/pascal3d/dataset.py``) takes, for train / eval
-    objects, the first existing of ``masks_VOC``, ``masks_hariharan``, ``masks_cmr``
-    and the segmenter's mask; for test only the ground-truth sources count and an
-    object without one is dropped. Here ``chain`` lists the ground-truth sources in
-    precedence order (for example ``[("voc", VOC2012), ("hariharan", SBD dataset),
-    ("cmr", masks_cmr)]``, see :func:`gt_mask_chain`) and ``segmenter`` the fallback.
-    A source "has" a mask when it yields a non-empty one; its misses (no file, no
-    accepted instance, ...) are counted per source in ``meta["missed"]``. A bad
-    record of any consulted source is handled by ``on_bad_record`` for the object
-    (``skip``: the object gets no mask; a lower source is not tried in its place).
-
-    Args:
-        collection_dir: source collection (``manifest.parquet``, optional
-            ``keypoints.json``).
-        source: the segmenter's name (``pointrend`` / ``maskrcnn``; ``gt`` without
-            one), recorded as ``meta["source"]`` and as its name in ``won``.
-        chain: ordered (fmt, folder) ground-truth sources, each fmt at most once;
-            named by their fmt in ``meta``.
-        out_dir: written atomically: ``<id>.png`` (0/255, source image size) +
-            ``meta.json`` with ``won`` ({source name: objects}, every name listed),
-            ``mask_sources`` ({id: source name}), ``missed``, ``dropped`` /
-            ``dropped_ids`` (``no_gt_mask_for_test``; on other splits the segmenter's
-            reason, ``no_instance`` / ``empty_mask``, or ``no_gt_mask`` without a
-            segmenter), ``skipped_ids`` and the skipped-record summary.
-        segmenter: (fmt, folder) of the segmenter outputs, or None.
-        gt_only_splits: splits that take ground-truth masks only.
-        mapping, category_map, score_threshold: the segmenter's, see
-            :func:`import_masks`.
-        on_bad_record: ``error`` or ``skip``.
-        progress: show a tqdm bar.
-
-    Returns:
-        The ``meta.json`` dict.
-
-    Raises:
-        DataError: bad arguments or input (file, record and field named), unless a
-            bad record is skipped.
-    """
-    from tqdm import tqdm
-
-    collection_dir = Path(collection_dir)
-    _check_choice(source, SOURCES, "source", "source", collection_dir)
-    names = [str(fmt) for fmt, _ in chain]
-    for i, (fmt, folder) in enumerate(chain):
-        _check_choice(fmt, MASK_FORMATS, "fmt", "format", Path(folder))
-        if fmt in names[:i]:
-            raise DataError(
-                folder,
-                None,
-                f"chain[{i}]",
-                f"mask format {fmt!r} appears twice in the chain",
-                reason="bad_argument",
-            )
-        check_mask_folder(fmt, folder, f"chain[{i}]")
-    if segmenter is not None:
-        seg_fmt, seg_dir = segmenter[0], Path(segmenter[1])
-        _check_choice(seg_fmt, MASK_FORMATS, "fmt", "format", seg_dir)
-        if not seg_dir.is_dir():
-            raise DataError(
-                seg_dir,
-                None,
-                "segmenter",
-                "mask folder does not exist",
-                reason="missing_file",
-            )
-        if source in names:
-            raise DataError(
-                seg_dir,
-                None,
-                "source",
-                f"segmenter name {source!r} clashes with a chain format",
-                reason="bad_argument",
-            )
-    man_path = collection_dir / "manifest.parquet"
-    df = read_manifest(man_path)
-    keypoints = load_keypoints(collection_dir)
-    bad = BadRecords(on_bad_record, f"import_masks {source} (with ground truth)")
-    rows = _unique_rows(df, man_path, bad)
-    images = [r.image for r in rows]
-    cats = set(df["category"].astype(str))
-    gt = [
-        (fmt, _MaskSource(fmt, Path(folder), collection_dir, images, cats,
-                          keypoints=keypoints, missing_ok=True))
-        for fmt, folder in chain
-    ]  # fmt: skip
-    seg = None
-    if segmenter is not None:
-        seg = (
-            source,
-            _MaskSource(
-                seg_fmt,
-                seg_dir,
-                collection_dir,
-                images,
-                cats,
-                mapping=mapping,
-                category_map=category_map,
-                score_threshold=score_threshold,
-                keypoints=keypoints,
-            ),
-        )
-    rows.sort(key=lambda r: r.image)
-    gt_only = set(gt_only_splits)
-    won: Counter[str] = Counter({n: 0 for n in names + ([source] if seg else [])})
-    mask_sources: dict[str, str] = {}
-    missed: dict[str, Counter[str]] = defaultdict(Counter)
-    dropped: Counter[str] = Counter()
-    dropped_ids: dict[str, list[str]] = defaultdict(list)
-    skipped_ids: list[str] = []
-
-    with atomic_dir(out_dir) as tmp:
-        for r in tqdm(rows, desc=f"masks {source}+gt", disable=not progress):
-            test = str(r.split) in gt_only
-            readers = gt + ([seg] if seg is not None and not test else [])
-            winner, mask, reason = None, None, None
-            try:
-                for name, reader in readers:
-                    why: list[str] = []
-                    m = reader(r, why.append)
-                    if m is not None and not m.any():
-                        why.append("empty_mask")
-                        m = None
-                    if m is None:
-                        reason = why[-1] if why else "no_mask"
-                        missed[name][reason] += 1
-                        continue
-                    winner, mask = name, m
-                    break
-            except DataError as err:
-                bad(err)
-                skipped_ids.append(r.id)
-                continue
-            if winner is None:
-                if test:
-                    reason = "no_gt_mask_for_test"
-                elif seg is None:
-                    reason = "no_gt_mask"
-                dropped[reason] += 1
-                dropped_ids[reason].append(r.id)
-                continue
-            write_mask(tmp / f"{r.id}.png", mask)
-            won[winner] += 1
-            mask_sources[r.id] = winner
-        stats = {
-            n: dict(sorted(rd.stats.items()))
-            for n, rd in gt + ([seg] if seg else [])
-            if rd.stats
-        }
-        meta = {
-            "format_version": FORMAT_VERSION,
-            "source": source,
-            "fmt": "fallback",
-            "chain": [{"fmt": f, "dir": str(d)} for f, d in chain],
-            "segmenter": (
-                {"fmt": seg_fmt, "dir": str(seg_dir)} if segmenter is not None else None
-            ),
-            "gt_only_splits": sorted(gt_only),
-            "collection": str(collection_dir),
-            "score_threshold": score_threshold,
-            "objects": len(rows),
-            "written": int(sum(won.values())),
-            "won": dict(won),
-            "mask_sources": dict(sorted(mask_sources.items())),
-            "missed": {n: dict(sorted(c.items())) for n, c in sorted(missed.items())},
-            "match_stats": stats,
-            "dropped": dict(sorted(dropped.items())),
-            "dropped_ids": {k: sorted(v) for k, v in sorted(dropped_ids.items())},
-            "skipped_ids": sorted(skipped_ids),
-            **bad.summary(),
-        }
-        write_json(tmp / "meta.json", meta)
-    logger.info(
-        "import_masks %s with ground truth: won %s, dropped %s, skipped %d",
-        source,
-        dict(won),
-        dict(dropped),
-        bad.total,
-    )
-    return meta
-
-
-# data.real key of each ground-truth source, in the official precedence order.
-GT_MASK_KEYS = (("voc", "voc_root"), ("hariharan", "sbd_root"), ("cmr", "cmr_masks"))
-
-
-def gt_mask_chain(real: RealDataParams) -> list[tuple[str, Path]]:
-    """The ground-truth mask chain of ``data.real``: VOC > SBD > CMR, set keys only.
-
-    Args:
-        real: ``params.data.real``; ``voc_root`` (VOC2012 folder), ``sbd_root`` (SBD
-            ``dataset`` folder or official ``masks_hariharan``), ``cmr_masks`` (folder
-            of CMR's ``<class>.mat``), each None = not used.
-
-    Returns:
-        [(fmt, folder)] for :func:`import_masks_with_fallback` (empty when none is set).
-
-    Raises:
-        DataError: a set folder is missing or has the wrong layout, naming the
-            folder and the key (``data.real.sbd_root`` ...).
-    """
-    chain = []
-    for fmt, key in GT_MASK_KEYS:
-        value = getattr(real, key)
-        if value is None:
-            continue
-        chain.append((fmt, check_mask_folder(fmt, value, f"data.real.{key}")))
-    return chain
-
-
 def _candidates(r, entries, cache: dict, res_path, size) -> list[np.ndarray]:
     """Decoded instances of one image with the object's category (decoded once)."""
     out = []
@@ -1333,7 +769,6 @@ def _candidates(r, entries, cache: dict, res_path, size) -> list[np.ndarray]:
             cache[e["_i"]] = m
         out.append(cache[e["_i"]])
     return out
-
 
 def _voc_mask(r, voc_dir: Path, size: tuple[int, int], miss) -> np.ndarray | None:
     from PIL import Image

@@ -1,0 +1,52 @@
+"""Object masks: segmenter outputs or ground truth -> one full-image PNG per object.
+
+- :mod:`~pipeline.data.masks.rules`: which instance is an annotated object's mask;
+- :mod:`~pipeline.data.masks.formats`: the input formats (PNG, COCO RLE, detectron2,
+  VOC, SBD, CMR), one reader each;
+- :mod:`~pipeline.data.masks.importer`: the driver that writes ``<id>.png`` and
+  ``meta.json`` for a source collection.
+"""
+
+from pipeline.data.masks.formats import (
+    COCO_NAMES,
+    COCO_TO_PASCAL,
+    MASK_FORMATS,
+    VOC_CLASSES,
+    check_mask_folder,
+    detect_mask_format,
+    encode_rle,
+    rasterize_polygons,
+)
+from pipeline.data.masks.importer import (
+    GT_MASK_KEYS,
+    SOURCES,
+    gt_mask_chain,
+    import_masks,
+    import_masks_with_fallback,
+    load_keypoints,
+)
+from pipeline.data.masks.rules import (
+    choose_instance,
+    contained_instance,
+    voc_object_mask,
+)
+
+__all__ = [
+    "COCO_NAMES",
+    "COCO_TO_PASCAL",
+    "GT_MASK_KEYS",
+    "MASK_FORMATS",
+    "SOURCES",
+    "VOC_CLASSES",
+    "check_mask_folder",
+    "choose_instance",
+    "contained_instance",
+    "detect_mask_format",
+    "encode_rle",
+    "gt_mask_chain",
+    "import_masks",
+    "import_masks_with_fallback",
+    "load_keypoints",
+    "rasterize_polygons",
+    "voc_object_mask",
+]
