@@ -14,7 +14,7 @@ import sys
 from pathlib import Path
 
 from pipeline.data.io import DataError
-from pipeline.data.masks import gt_mask_chain, import_masks, import_masks_with_fallback
+from pipeline.data.masks import gt_mask_chain, import_masks
 from stages.common import DATA, params_or_exit
 
 
@@ -36,17 +36,13 @@ def main(key: str) -> None:
             chain = gt_mask_chain(params.data.real)
         else:
             masks = collection / "masks" / source
-        if chain:
-            meta = import_masks_with_fallback(
-                collection, source, chain, DATA / "masks" / key,
-                segmenter=(detect_format(masks), masks),
-                on_bad_record=params.data.on_bad_record, progress=True)  # fmt: skip
-            print(f"import_masks@{key}: won {meta['won']}, dropped {meta['dropped']}")
-            return
         meta = import_masks(collection, source, detect_format(masks), masks, DATA / "masks" / key,
-                            on_bad_record=params.data.on_bad_record, progress=True)
+                            chain=chain, on_bad_record=params.data.on_bad_record, progress=True)
     except DataError as e:
         raise SystemExit(f"error: {e}") from None
+    if chain:
+        print(f"import_masks@{key}: won {meta['won']}, dropped {meta['dropped']}")
+        return
     print(f"import_masks@{key}: {meta.get('counts', '')}")
 
 

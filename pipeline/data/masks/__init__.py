@@ -2,9 +2,10 @@
 
 - :mod:`~pipeline.data.masks.rules`: which instance is an annotated object's mask;
 - :mod:`~pipeline.data.masks.formats`: the input formats (PNG, COCO RLE, detectron2,
-  VOC, SBD, CMR), one reader each;
-- :mod:`~pipeline.data.masks.importer`: the driver that writes ``<id>.png`` and
-  ``meta.json`` for a source collection.
+  VOC, SBD, CMR), one :class:`MaskReader` each (``open_reader(fmt, folder, ctx)``);
+- :mod:`~pipeline.data.masks.importer`: :func:`import_masks`, which writes
+  ``<id>.png`` and ``meta.json`` for a source collection from one input or from a
+  chain of ground-truth inputs before it (:func:`gt_mask_chain`).
 """
 
 from pipeline.data.masks.formats import (
@@ -12,9 +13,12 @@ from pipeline.data.masks.formats import (
     COCO_TO_PASCAL,
     MASK_FORMATS,
     VOC_CLASSES,
+    MaskReader,
+    ReadContext,
     check_mask_folder,
     detect_mask_format,
     encode_rle,
+    open_reader,
     rasterize_polygons,
 )
 from pipeline.data.masks.importer import (
@@ -22,7 +26,6 @@ from pipeline.data.masks.importer import (
     SOURCES,
     gt_mask_chain,
     import_masks,
-    import_masks_with_fallback,
     load_keypoints,
 )
 from pipeline.data.masks.rules import (
@@ -38,6 +41,8 @@ __all__ = [
     "MASK_FORMATS",
     "SOURCES",
     "VOC_CLASSES",
+    "MaskReader",
+    "ReadContext",
     "check_mask_folder",
     "choose_instance",
     "contained_instance",
@@ -45,8 +50,8 @@ __all__ = [
     "encode_rle",
     "gt_mask_chain",
     "import_masks",
-    "import_masks_with_fallback",
     "load_keypoints",
+    "open_reader",
     "rasterize_polygons",
     "voc_object_mask",
 ]

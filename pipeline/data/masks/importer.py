@@ -1,17 +1,18 @@
-"""The mask import driver: per object, the first mask of an ordered list of inputs.
+"""The mask import: per object, the first mask of an ordered list of inputs.
 
-``import_masks(collection_dir, source, fmt, masks_dir, out_dir)`` reads segmenter
-outputs for the objects of a source collection and writes ``out_dir/<id>.png``
-(0/255, the source image's size) plus ``out_dir/meta.json`` (counts, dropped and
-skipped objects by reason, and their ids, so :func:`pipeline.data.preprocess.preprocess`
-can tell an officially dropped object from a missing file).
+``import_masks(collection_dir, source, fmt, masks_dir, out_dir)`` reads the masks of
+the objects of a source collection from one input (a segmenter's outputs, or one
+ground-truth folder) and writes ``out_dir/<id>.png`` (0/255, the source image's
+size) plus ``out_dir/meta.json`` (counts, dropped and skipped objects by reason,
+and their ids, so :func:`pipeline.data.preprocess.preprocess` can tell an
+officially dropped object from a missing file).
 
-Ground-truth precedence (official ``datasets/pascal3d/dataset.py``):
-:func:`import_masks_with_fallback` takes, per object, the first of an ordered chain
-of ground-truth sources (VOC > SBD > CMR, :func:`gt_mask_chain` from ``data.real``)
-that yields a mask, then the segmenter's; test objects take ground truth only and
-are dropped without it (``no_gt_mask_for_test``). ``meta.json`` records which
-source won for each object.
+Ground-truth precedence (official ``datasets/pascal3d/dataset.py``): with a
+``chain`` of ground-truth inputs (VOC > SBD > CMR, :func:`gt_mask_chain` from
+``data.real``), each object takes the first of them that yields a mask, then the
+``fmt`` / ``masks_dir`` input (the segmenter's); test objects take ground truth only
+and are dropped without it (``no_gt_mask_for_test``). ``meta.json`` then records
+which input won for each object. Without a chain the one input is the whole list.
 """
 
 from __future__ import annotations
@@ -20,20 +21,22 @@ import logging
 import os
 from collections import Counter, defaultdict
 from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
+from tqdm import tqdm
 
 from pipeline.atomic import atomic_dir, write_json
-from pipeline.data.io import (
-    BadRecords,
-    DataError,
-    read_json,
-    read_manifest,
-    write_mask,
+from pipeline.data.io import BadRecords, DataError, read_json, read_manifest, write_mask
+from pipeline.data.masks.formats import (
+    MASK_FORMATS,
+    MaskReader,
+    ReadContext,
+    check_mask_folder,
+    open_reader,
 )
-from pipeline.data.masks.formats import MASK_FORMATS, _MaskSource, check_mask_folder
 from pipeline.data.schema import FORMAT_VERSION
 
 if TYPE_CHECKING:
@@ -43,356 +46,9 @@ logger = logging.getLogger(__name__)
 
 SOURCES = ("maskrcnn", "pointrend", "gt")
 
-
-def load_keypoints(collection_dir: str | os.PathLike) -> dict[str, np.ndarray]:
-    """``keypoints.json`` of a collection (``{id: [[u, v, visible], ...]}``,
-    continuous pixel coordinates), or ``{}`` when the collection has none."""
-    path = Path(collection_dir) / "keypoints.json"
-    if not path.is_file():
-        return {}
-    raw = read_json(path, "keypoints")
-    return {k: np.asarray(v, dtype=np.float64).reshape(-1, 3) for k, v in raw.items()}
-
-def _unique_rows(df, man_path: Path, bad: BadRecords) -> list:
-    seen: set[str] = set()
-    rows = []
-    for r in df.itertuples(index=False):
-        if r.id in seen:
-            bad(
-                DataError(
-                    man_path, repr(r.id), "id", "duplicate id", reason="duplicate_id"
-                )
-            )
-            continue
-        seen.add(r.id)
-        rows.append(r)
-    return rows
-
-def _check_choice(value: str, known: Sequence[str], field: str, what: str, where: Path) -> None:
-    """``value`` must be one of ``known`` (``field`` = ``source`` or ``fmt``)."""
-    if value not in known:
-        raise DataError(
-            where,
-            None,
-            field,
-            f"unknown mask {what} {value!r} (known: {list(known)})",
-            reason="bad_argument",
-        )
-
-def import_masks(
-    collection_dir: str | os.PathLike,
-    source: str,
-    fmt: str,
-    masks_dir: str | os.PathLike,
-    out_dir: str | os.PathLike,
-    *,
-    mapping: Any = None,
-    category_map: Mapping[str, str] | None = None,
-    score_threshold: float = 0.5,
-    on_bad_record: str = "error",
-    progress: bool = False,
-) -> dict:
-    """Turn segmenter outputs into one ``<id>.png`` per object of a source collection.
-
-    Args:
-        collection_dir: source collection (``manifest.parquet``, optional ``keypoints.json``).
-        source: ``maskrcnn``, ``pointrend`` or ``gt`` (recorded in ``meta.json``).
-        fmt: one of :data:`MASK_FORMATS` (module docstring).
-        masks_dir: the segmenter outputs (for ``voc``: the VOC2012 folder; for
-            ``hariharan``: SBD's ``dataset`` folder or ``masks_hariharan``; for ``cmr``:
-            the folder of ``<class>.mat``).
-        out_dir: written atomically: ``<id>.png`` (0/255, source image size) + ``meta.json``.
-        mapping: detectron2 only: image / category id mapping (dict or JSON path).
-        category_map: result category name -> collection category (default
-            :data:`COCO_TO_PASCAL`; ``"*"`` maps every other name).
-        score_threshold: minimum detection score.
-        on_bad_record: ``error`` or ``skip`` for bad records (mask of the wrong size,
-            bad RLE, unreadable PNG, ...).
-        progress: show a tqdm bar.
-
-    Returns:
-        The ``meta.json`` dict.
-
-    Raises:
-        DataError: bad input (file, record and field named), unless skipped.
-    """
-    from tqdm import tqdm
-
-    collection_dir, masks_dir = Path(collection_dir), Path(masks_dir)
-    _check_choice(source, SOURCES, "source", "source", masks_dir)
-    _check_choice(fmt, MASK_FORMATS, "fmt", "format", masks_dir)
-    if not masks_dir.is_dir():
-        raise DataError(
-            masks_dir, None, None, "mask folder does not exist", reason="missing_file"
-        )
-    if fmt in ("hariharan", "cmr"):
-        check_mask_folder(fmt, masks_dir, "masks_dir")
-    man_path = collection_dir / "manifest.parquet"
-    df = read_manifest(man_path)
-    keypoints = load_keypoints(collection_dir)
-    bad = BadRecords(on_bad_record, f"import_masks {source}")
-    dropped: Counter[str] = Counter()
-    dropped_ids: dict[str, list[str]] = defaultdict(list)
-    skipped_ids: list[str] = []
-    written = 0
-
-    rows = _unique_rows(df, man_path, bad)
-    reader = _MaskSource(
-        fmt,
-        masks_dir,
-        collection_dir,
-        [r.image for r in rows],
-        set(df["category"].astype(str)),
-        mapping=mapping,
-        category_map=category_map,
-        score_threshold=score_threshold,
-        keypoints=keypoints,
-    )
-    rows.sort(key=lambda r: r.image)  # decode each image's instances once
-
-    def drop(rid: str, reason: str) -> None:
-        dropped[reason] += 1
-        dropped_ids[reason].append(rid)
-
-    with atomic_dir(out_dir) as tmp:
-        for r in tqdm(rows, desc=f"masks {source}", disable=not progress):
-            try:
-                mask = reader(r, lambda reason, rid=r.id: drop(rid, reason))
-            except DataError as err:
-                bad(err)
-                skipped_ids.append(r.id)
-                continue
-            if mask is None:
-                continue
-            if not mask.any():
-                drop(r.id, "empty_mask")
-                continue
-            write_mask(tmp / f"{r.id}.png", mask)
-            written += 1
-        meta = {
-            "format_version": FORMAT_VERSION,
-            "source": source,
-            "fmt": fmt,
-            "collection": str(collection_dir),
-            "masks_dir": str(masks_dir),
-            "score_threshold": score_threshold,
-            "objects": len(rows),
-            "written": written,
-            "dropped": dict(sorted(dropped.items())),
-            "dropped_ids": {k: sorted(v) for k, v in sorted(dropped_ids.items())},
-            "skipped_ids": sorted(skipped_ids),
-            **bad.summary(),
-        }
-        if reader.stats:
-            meta["match_stats"] = dict(sorted(reader.stats.items()))
-        write_json(tmp / "meta.json", meta)
-    logger.info(
-        "import_masks %s: %d written, dropped %s, skipped %d",
-        source,
-        written,
-        dict(dropped),
-        bad.total,
-    )
-    return meta
-
-def import_masks_with_fallback(
-    collection_dir: str | os.PathLike,
-    source: str,
-    chain: Sequence[tuple[str, str | os.PathLike]],
-    out_dir: str | os.PathLike,
-    *,
-    segmenter: tuple[str, str | os.PathLike] | None = None,
-    gt_only_splits: Sequence[str] = ("test",),
-    mapping: Any = None,
-    category_map: Mapping[str, str] | None = None,
-    score_threshold: float = 0.5,
-    on_bad_record: str = "error",
-    progress: bool = False,
-) -> dict:
-    """Per object, the mask of the first source that has one (official precedence).
-
-    The official loader (``datasets/pascal3d/dataset.py``) takes, for train / eval
-    objects, the first existing of ``masks_VOC``, ``masks_hariharan``, ``masks_cmr``
-    and the segmenter's mask; for test only the ground-truth sources count and an
-    object without one is dropped. Here ``chain`` lists the ground-truth sources in
-    precedence order (for example ``[("voc", VOC2012), ("hariharan", SBD dataset),
-    ("cmr", masks_cmr)]``, see :func:`gt_mask_chain`) and ``segmenter`` the fallback.
-    A source "has" a mask when it yields a non-empty one; its misses (no file, no
-    accepted instance, ...) are counted per source in ``meta["missed"]``. A bad
-    record of any consulted source is handled by ``on_bad_record`` for the object
-    (``skip``: the object gets no mask; a lower source is not tried in its place).
-
-    Args:
-        collection_dir: source collection (``manifest.parquet``, optional
-            ``keypoints.json``).
-        source: the segmenter's name (``pointrend`` / ``maskrcnn``; ``gt`` without
-            one), recorded as ``meta["source"]`` and as its name in ``won``.
-        chain: ordered (fmt, folder) ground-truth sources, each fmt at most once;
-            named by their fmt in ``meta``.
-        out_dir: written atomically: ``<id>.png`` (0/255, source image size) +
-            ``meta.json`` with ``won`` ({source name: objects}, every name listed),
-            ``mask_sources`` ({id: source name}), ``missed``, ``dropped`` /
-            ``dropped_ids`` (``no_gt_mask_for_test``; on other splits the segmenter's
-            reason, ``no_instance`` / ``empty_mask``, or ``no_gt_mask`` without a
-            segmenter), ``skipped_ids`` and the skipped-record summary.
-        segmenter: (fmt, folder) of the segmenter outputs, or None.
-        gt_only_splits: splits that take ground-truth masks only.
-        mapping, category_map, score_threshold: the segmenter's, see
-            :func:`import_masks`.
-        on_bad_record: ``error`` or ``skip``.
-        progress: show a tqdm bar.
-
-    Returns:
-        The ``meta.json`` dict.
-
-    Raises:
-        DataError: bad arguments or input (file, record and field named), unless a
-            bad record is skipped.
-    """
-    from tqdm import tqdm
-
-    collection_dir = Path(collection_dir)
-    _check_choice(source, SOURCES, "source", "source", collection_dir)
-    names = [str(fmt) for fmt, _ in chain]
-    for i, (fmt, folder) in enumerate(chain):
-        _check_choice(fmt, MASK_FORMATS, "fmt", "format", Path(folder))
-        if fmt in names[:i]:
-            raise DataError(
-                folder,
-                None,
-                f"chain[{i}]",
-                f"mask format {fmt!r} appears twice in the chain",
-                reason="bad_argument",
-            )
-        check_mask_folder(fmt, folder, f"chain[{i}]")
-    if segmenter is not None:
-        seg_fmt, seg_dir = segmenter[0], Path(segmenter[1])
-        _check_choice(seg_fmt, MASK_FORMATS, "fmt", "format", seg_dir)
-        if not seg_dir.is_dir():
-            raise DataError(
-                seg_dir,
-                None,
-                "segmenter",
-                "mask folder does not exist",
-                reason="missing_file",
-            )
-        if source in names:
-            raise DataError(
-                seg_dir,
-                None,
-                "source",
-                f"segmenter name {source!r} clashes with a chain format",
-                reason="bad_argument",
-            )
-    man_path = collection_dir / "manifest.parquet"
-    df = read_manifest(man_path)
-    keypoints = load_keypoints(collection_dir)
-    bad = BadRecords(on_bad_record, f"import_masks {source} (with ground truth)")
-    rows = _unique_rows(df, man_path, bad)
-    images = [r.image for r in rows]
-    cats = set(df["category"].astype(str))
-    gt = [
-        (fmt, _MaskSource(fmt, Path(folder), collection_dir, images, cats,
-                          keypoints=keypoints, missing_ok=True))
-        for fmt, folder in chain
-    ]  # fmt: skip
-    seg = None
-    if segmenter is not None:
-        seg = (
-            source,
-            _MaskSource(
-                seg_fmt,
-                seg_dir,
-                collection_dir,
-                images,
-                cats,
-                mapping=mapping,
-                category_map=category_map,
-                score_threshold=score_threshold,
-                keypoints=keypoints,
-            ),
-        )
-    rows.sort(key=lambda r: r.image)
-    gt_only = set(gt_only_splits)
-    won: Counter[str] = Counter({n: 0 for n in names + ([source] if seg else [])})
-    mask_sources: dict[str, str] = {}
-    missed: dict[str, Counter[str]] = defaultdict(Counter)
-    dropped: Counter[str] = Counter()
-    dropped_ids: dict[str, list[str]] = defaultdict(list)
-    skipped_ids: list[str] = []
-
-    with atomic_dir(out_dir) as tmp:
-        for r in tqdm(rows, desc=f"masks {source}+gt", disable=not progress):
-            test = str(r.split) in gt_only
-            readers = gt + ([seg] if seg is not None and not test else [])
-            winner, mask, reason = None, None, None
-            try:
-                for name, reader in readers:
-                    why: list[str] = []
-                    m = reader(r, why.append)
-                    if m is not None and not m.any():
-                        why.append("empty_mask")
-                        m = None
-                    if m is None:
-                        reason = why[-1] if why else "no_mask"
-                        missed[name][reason] += 1
-                        continue
-                    winner, mask = name, m
-                    break
-            except DataError as err:
-                bad(err)
-                skipped_ids.append(r.id)
-                continue
-            if winner is None:
-                if test:
-                    reason = "no_gt_mask_for_test"
-                elif seg is None:
-                    reason = "no_gt_mask"
-                dropped[reason] += 1
-                dropped_ids[reason].append(r.id)
-                continue
-            write_mask(tmp / f"{r.id}.png", mask)
-            won[winner] += 1
-            mask_sources[r.id] = winner
-        stats = {
-            n: dict(sorted(rd.stats.items()))
-            for n, rd in gt + ([seg] if seg else [])
-            if rd.stats
-        }
-        meta = {
-            "format_version": FORMAT_VERSION,
-            "source": source,
-            "fmt": "fallback",
-            "chain": [{"fmt": f, "dir": str(d)} for f, d in chain],
-            "segmenter": (
-                {"fmt": seg_fmt, "dir": str(seg_dir)} if segmenter is not None else None
-            ),
-            "gt_only_splits": sorted(gt_only),
-            "collection": str(collection_dir),
-            "score_threshold": score_threshold,
-            "objects": len(rows),
-            "written": int(sum(won.values())),
-            "won": dict(won),
-            "mask_sources": dict(sorted(mask_sources.items())),
-            "missed": {n: dict(sorted(c.items())) for n, c in sorted(missed.items())},
-            "match_stats": stats,
-            "dropped": dict(sorted(dropped.items())),
-            "dropped_ids": {k: sorted(v) for k, v in sorted(dropped_ids.items())},
-            "skipped_ids": sorted(skipped_ids),
-            **bad.summary(),
-        }
-        write_json(tmp / "meta.json", meta)
-    logger.info(
-        "import_masks %s with ground truth: won %s, dropped %s, skipped %d",
-        source,
-        dict(won),
-        dict(dropped),
-        bad.total,
-    )
-    return meta
-
 # data.real key of each ground-truth source, in the official precedence order.
 GT_MASK_KEYS = (("voc", "voc_root"), ("hariharan", "sbd_root"), ("cmr", "cmr_masks"))
+
 
 def gt_mask_chain(real: RealDataParams) -> list[tuple[str, Path]]:
     """The ground-truth mask chain of ``data.real``: VOC > SBD > CMR, set keys only.
@@ -403,7 +59,7 @@ def gt_mask_chain(real: RealDataParams) -> list[tuple[str, Path]]:
             of CMR's ``<class>.mat``), each None = not used.
 
     Returns:
-        [(fmt, folder)] for :func:`import_masks_with_fallback` (empty when none is set).
+        [(fmt, folder)], the ``chain`` of :func:`import_masks` (empty when none is set).
 
     Raises:
         DataError: a set folder is missing or has the wrong layout, naming the
@@ -416,3 +72,306 @@ def gt_mask_chain(real: RealDataParams) -> list[tuple[str, Path]]:
             continue
         chain.append((fmt, check_mask_folder(fmt, value, f"data.real.{key}")))
     return chain
+
+
+def load_keypoints(collection_dir: str | os.PathLike) -> dict[str, np.ndarray]:
+    """``keypoints.json`` of a collection (``{id: [[u, v, visible], ...]}``,
+    continuous pixel coordinates), or ``{}`` when the collection has none."""
+    path = Path(collection_dir) / "keypoints.json"
+    if not path.is_file():
+        return {}
+    raw = read_json(path, "keypoints")
+    return {k: np.asarray(v, dtype=np.float64).reshape(-1, 3) for k, v in raw.items()}
+
+
+def import_masks(
+    collection_dir: str | os.PathLike,
+    source: str,
+    fmt: str | None,
+    masks_dir: str | os.PathLike | None,
+    out_dir: str | os.PathLike,
+    *,
+    chain: Sequence[tuple[str, str | os.PathLike]] = (),
+    gt_only_splits: Sequence[str] = ("test",),
+    mapping: Any = None,
+    category_map: Mapping[str, str] | None = None,
+    score_threshold: float = 0.5,
+    on_bad_record: str = "error",
+    progress: bool = False,
+) -> dict:
+    """Write one ``<id>.png`` per object of a source collection, from the first input
+    of ``chain`` + ``[(fmt, masks_dir)]`` that has a mask for it.
+
+    An input "has" a mask when it yields a non-empty one; its misses (no file, no
+    accepted instance, ...) are counted per input in ``meta["missed"]`` (with a
+    chain). A bad record of any consulted input is handled by ``on_bad_record`` for
+    the object (``skip``: the object gets no mask; a later input is not tried in its
+    place).
+
+    Args:
+        collection_dir: source collection (``manifest.parquet``, optional
+            ``keypoints.json``).
+        source: ``maskrcnn``, ``pointrend`` or ``gt``: the name of the
+            ``fmt`` / ``masks_dir`` input, recorded as ``meta["source"]``.
+        fmt: one of :data:`MASK_FORMATS` (:mod:`pipeline.data.masks.formats`), or
+            None with ``masks_dir`` None: the chain alone.
+        masks_dir: the input folder (for ``voc``: the VOC2012 folder; for
+            ``hariharan``: SBD's ``dataset`` folder or ``masks_hariharan``; for
+            ``cmr``: the folder of ``<class>.mat``), or None.
+        out_dir: written atomically: ``<id>.png`` (0/255, source image size) +
+            ``meta.json``: ``written``, ``dropped`` / ``dropped_ids`` (the last
+            input's reason, ``no_instance`` / ``empty_mask`` ...; with a chain also
+            ``no_gt_mask_for_test``, or ``no_gt_mask`` without ``masks_dir``),
+            ``skipped_ids`` and the skipped-record summary; with a chain also
+            ``won`` ({input name: objects}, every name listed), ``mask_sources``
+            ({id: input name}) and ``missed``. Chain inputs are named by their fmt.
+        chain: ordered (fmt, folder) ground-truth inputs tried first, each fmt at
+            most once.
+        gt_only_splits: with a chain, the splits that take ground-truth masks only.
+        mapping: ``detectron2`` only: image / category id mapping (dict or JSON path).
+        category_map: result category name -> collection category (default
+            :data:`~pipeline.data.masks.formats.COCO_TO_PASCAL`; ``"*"`` maps every
+            other name).
+        score_threshold: minimum detection score.
+        on_bad_record: ``error`` or ``skip`` for bad records (mask of the wrong size,
+            bad RLE, unreadable PNG, ...).
+        progress: show a tqdm bar.
+
+    Returns:
+        The ``meta.json`` dict.
+
+    Raises:
+        DataError: bad arguments or input (file, record and field named), unless a
+            bad record is skipped.
+    """
+    collection_dir, chain = Path(collection_dir), list(chain)
+    own = _check_inputs(collection_dir, source, fmt, masks_dir, chain)
+    what = f"import_masks {source}" + (" (with ground truth)" if chain else "")
+    bad = BadRecords(on_bad_record, what)
+    rows, ctx = _read_collection(collection_dir, bad)
+    gt_ctx = replace(ctx, missing_ok=True)  # a ground-truth folder need not be full
+    gt = [(str(f), open_reader(f, d, gt_ctx)) for f, d in chain]
+    seg = []
+    if own is not None:
+        seg_ctx = replace(
+            ctx,
+            mapping=mapping,
+            category_map=category_map,
+            score_threshold=score_threshold,
+        )
+        seg = [(source, open_reader(*own, seg_ctx))]
+    rows.sort(key=lambda r: r.image)  # decode each image's instances once
+    gt_only = set(gt_only_splits) if chain else set()
+    tally = _Tally(won=Counter({name: 0 for name, _ in gt + seg}))
+    desc = f"masks {source}" + ("+gt" if chain else "")
+    with atomic_dir(out_dir) as tmp:
+        for r in tqdm(rows, desc=desc, disable=not progress):
+            _import_object(r, gt, seg, str(r.split) in gt_only, tmp, bad, tally)
+        how = {"own": own, "score_threshold": score_threshold}
+        meta = _meta(collection_dir, source, how, chain, gt_only, gt + seg, rows, tally)
+        meta |= bad.summary()
+        write_json(tmp / "meta.json", meta)
+    logger.info(
+        "import_masks %s: %d written (won %s), dropped %s, skipped %d",
+        source,
+        meta["written"],
+        dict(tally.won),
+        dict(tally.dropped),
+        bad.total,
+    )
+    return meta
+
+
+@dataclass
+class _Tally:
+    """What happened to the objects of one import (the counts of ``meta.json``)."""
+
+    won: Counter[str]
+    mask_sources: dict[str, str] = field(default_factory=dict)
+    missed: dict[str, Counter[str]] = field(
+        default_factory=lambda: defaultdict(Counter)
+    )
+    dropped: Counter[str] = field(default_factory=Counter)
+    dropped_ids: dict[str, list[str]] = field(default_factory=lambda: defaultdict(list))
+    skipped_ids: list[str] = field(default_factory=list)
+
+
+def _check_inputs(
+    collection_dir: Path,
+    source: str,
+    fmt: str | None,
+    masks_dir: str | os.PathLike | None,
+    chain: list[tuple[str, str | os.PathLike]],
+) -> tuple[str, Path] | None:
+    """Check the arguments of :func:`import_masks`; ``(fmt, masks_dir)`` or None."""
+    where = collection_dir if chain or masks_dir is None else Path(masks_dir)
+    _check_choice(source, SOURCES, "source", "source", where)
+    if (fmt is None) != (masks_dir is None) or (fmt is None and not chain):
+        raise DataError(
+            where,
+            None,
+            "masks_dir",
+            "give fmt and masks_dir, a chain, or both",
+            reason="bad_argument",
+        )
+    names = [str(f) for f, _ in chain]
+    for i, (f, folder) in enumerate(chain):
+        _check_choice(f, MASK_FORMATS, "fmt", "format", Path(folder))
+        if f in names[:i]:
+            raise DataError(
+                folder,
+                None,
+                f"chain[{i}]",
+                f"mask format {f!r} appears twice in the chain",
+                reason="bad_argument",
+            )
+        check_mask_folder(f, folder, f"chain[{i}]")
+    if fmt is None:
+        return None
+    masks_dir = Path(masks_dir)
+    _check_choice(fmt, MASK_FORMATS, "fmt", "format", masks_dir)
+    if not masks_dir.is_dir():
+        raise DataError(
+            masks_dir,
+            None,
+            "segmenter" if chain else None,
+            "mask folder does not exist",
+            reason="missing_file",
+        )
+    if fmt in ("hariharan", "cmr") and not chain:
+        check_mask_folder(fmt, masks_dir, "masks_dir")
+    if source in names:
+        raise DataError(
+            masks_dir,
+            None,
+            "source",
+            f"source name {source!r} clashes with a chain format",
+            reason="bad_argument",
+        )
+    return fmt, masks_dir
+
+
+def _check_choice(
+    value: str, known: Sequence[str], field: str, what: str, where: Path
+) -> None:
+    """``value`` must be one of ``known`` (``field`` = ``source`` or ``fmt``)."""
+    if value not in known:
+        raise DataError(
+            where,
+            None,
+            field,
+            f"unknown mask {what} {value!r} (known: {list(known)})",
+            reason="bad_argument",
+        )
+
+
+def _read_collection(collection_dir: Path, bad: BadRecords) -> tuple[list, ReadContext]:
+    """The manifest's rows (first of each id; a repeated id is a bad record) and
+    what the readers need to know about the collection."""
+    man_path = collection_dir / "manifest.parquet"
+    df = read_manifest(man_path)
+    keypoints = load_keypoints(collection_dir)
+    seen: set[str] = set()
+    rows = []
+    for r in df.itertuples(index=False):
+        if r.id in seen:
+            bad(DataError(man_path, repr(r.id), "id", "duplicate id", "duplicate_id"))
+            continue
+        seen.add(r.id)
+        rows.append(r)
+    ctx = ReadContext(
+        collection_dir,
+        tuple(r.image for r in rows),
+        frozenset(df["category"].astype(str)),
+        keypoints,
+    )
+    return rows, ctx
+
+
+def _import_object(
+    r: Any,
+    gt: list[tuple[str, MaskReader]],
+    seg: list[tuple[str, MaskReader]],
+    gt_only: bool,
+    out: Path,
+    bad: BadRecords,
+    tally: _Tally,
+) -> None:
+    """Write the mask of one object (row ``r``) into ``out`` and count what happened."""
+    try:
+        winner, mask, reason = _first_mask(r, gt if gt_only else gt + seg, tally.missed)
+    except DataError as err:
+        bad(err)
+        tally.skipped_ids.append(r.id)
+        return
+    if winner is None:
+        if gt_only:
+            reason = "no_gt_mask_for_test"
+        elif not seg:
+            reason = "no_gt_mask"
+        tally.dropped[reason] += 1
+        tally.dropped_ids[reason].append(r.id)
+        return
+    write_mask(out / f"{r.id}.png", mask)
+    tally.won[winner] += 1
+    tally.mask_sources[r.id] = winner
+
+
+def _first_mask(
+    r: Any, readers: list[tuple[str, MaskReader]], missed: dict[str, Counter[str]]
+) -> tuple[str | None, np.ndarray | None, str | None]:
+    """(input name, (H, W) bool mask, None) of the first input with a non-empty
+    mask, else (None, None, the last input's miss reason); misses are counted."""
+    reason = None
+    for name, reader in readers:
+        why: list[str] = []
+        m = reader(r, why.append)
+        if m is not None and not m.any():
+            why.append("empty_mask")
+            m = None
+        if m is not None:
+            return name, m, None
+        reason = why[-1] if why else "no_mask"
+        missed[name][reason] += 1
+    return None, None, reason
+
+
+def _meta(
+    collection_dir: Path,
+    source: str,
+    how: dict,
+    chain: list[tuple[str, str | os.PathLike]],
+    gt_only: set[str],
+    readers: list[tuple[str, MaskReader]],
+    rows: list,
+    tally: _Tally,
+) -> dict:
+    """``meta.json`` of an import, less the skipped-record summary."""
+    meta = {
+        "format_version": FORMAT_VERSION,
+        "source": source,
+        "collection": str(collection_dir),
+        "score_threshold": how["score_threshold"],
+        "objects": len(rows),
+        "written": int(sum(tally.won.values())),
+        "dropped": dict(sorted(tally.dropped.items())),
+        "dropped_ids": {k: sorted(v) for k, v in sorted(tally.dropped_ids.items())},
+        "skipped_ids": sorted(tally.skipped_ids),
+    }
+    stats = {n: dict(sorted(rd.stats.items())) for n, rd in readers if rd.stats}
+    own = how["own"]
+    if not chain:  # one input: its own fmt and folder
+        meta |= {"fmt": own[0], "masks_dir": str(own[1])}
+        if stats:
+            meta["match_stats"] = stats[source]
+        return meta
+    return meta | {
+        "fmt": "fallback",
+        "chain": [{"fmt": f, "dir": str(d)} for f, d in chain],
+        "segmenter": {"fmt": own[0], "dir": str(own[1])} if own else None,
+        "gt_only_splits": sorted(gt_only),
+        "won": dict(tally.won),
+        "mask_sources": dict(sorted(tally.mask_sources.items())),
+        "missed": {n: dict(sorted(c.items())) for n, c in sorted(tally.missed.items())},
+        "match_stats": stats,
+    }
