@@ -234,11 +234,11 @@ def _check_inputs(
         raise DataError(
             masks_dir,
             None,
-            "segmenter" if chain else None,
+            "masks_dir",
             "mask folder does not exist",
             reason="missing_file",
         )
-    if fmt in ("hariharan", "cmr") and not chain:
+    if fmt in ("hariharan", "cmr"):
         check_mask_folder(fmt, masks_dir, "masks_dir")
     if source in names:
         raise DataError(

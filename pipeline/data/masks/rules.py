@@ -72,6 +72,7 @@ def choose_instance(
             best, best_iou = m, iou
     return best
 
+
 def contained_instance(instances: list[np.ndarray], bbox) -> int | None:
     """The official bbox-containment rule of the ground-truth mask sources.
 
@@ -105,6 +106,7 @@ def contained_instance(instances: list[np.ndarray], bbox) -> int | None:
         if best_out is None or outside < best_out:
             best, best_out = i, outside
     return best
+
 
 def voc_object_mask(
     seg_object: np.ndarray, seg_class: np.ndarray, class_index: int, bbox

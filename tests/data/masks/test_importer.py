@@ -106,7 +106,7 @@ def test_fallback_bad_records_and_arguments(tmp_path):
         import_masks(col, "gt", None, None, tmp_path / "o", chain=[chain[0], chain[0]])
     with pytest.raises(DataError, match=r"field chain\[0\]: not a VOC2012 folder"):
         import_masks(col, "gt", None, None, tmp_path / "o", chain=[("voc", segm)])
-    with pytest.raises(DataError, match=r"field segmenter: mask folder does not exist"):
+    with pytest.raises(DataError, match=r"field masks_dir: mask folder does not exist"):
         import_masks(
             col, "pointrend", "png", tmp_path / "nope", tmp_path / "o", chain=chain
         )
@@ -151,3 +151,14 @@ def test_one_input_is_the_chain_less_case(tmp_path):
         import_masks(col, "gt", None, None, tmp_path / "o")
     with pytest.raises(DataError, match="field masks_dir: give fmt and masks_dir"):
         import_masks(col, "gt", "png", None, tmp_path / "o", chain=chain)
+
+
+def test_masks_dir_checked_alike_with_and_without_a_chain(tmp_path):
+    col, chain, segm, _, _ = gt_scene(tmp_path)
+    for ch in ((), chain):
+        with pytest.raises(DataError, match=r"field masks_dir: neither SBD's inst/"):
+            import_masks(col, "pointrend", "hariharan", segm, tmp_path / "o", chain=ch)
+        with pytest.raises(DataError, match=r"field masks_dir: mask folder does not"):
+            import_masks(
+                col, "pointrend", "png", col / "nope", tmp_path / "o", chain=ch
+            )
