@@ -40,10 +40,9 @@ def main(key: str) -> None:
                             chain=chain, on_bad_record=params.data.on_bad_record, progress=True)
     except DataError as e:
         raise SystemExit(f"error: {e}") from None
-    if chain:
-        print(f"import_masks@{key}: won {meta['won']}, dropped {meta['dropped']}")
-        return
-    print(f"import_masks@{key}: {meta.get('counts', '')}")
+    won = f", won {meta['won']}" if chain else ""
+    print(f"import_masks@{key}: {meta['written']} of {meta['objects']} written{won}, "
+          f"dropped {meta['dropped']}")
 
 
 if __name__ == "__main__":
