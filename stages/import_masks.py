@@ -14,13 +14,8 @@ import sys
 from pathlib import Path
 
 from pipeline.data.io import DataError
-from pipeline.data.masks import gt_mask_chain, import_masks
+from pipeline.data.masks import detect_mask_format, gt_mask_chain, import_masks
 from stages.common import DATA, params_or_exit
-
-
-def detect_format(folder: Path) -> str:
-    """``coco_rle`` when an ``instances.json`` is there, ``png`` otherwise."""
-    return "coco_rle" if (folder / "instances.json").is_file() else "png"
 
 
 def main(key: str) -> None:
@@ -36,7 +31,7 @@ def main(key: str) -> None:
             chain = gt_mask_chain(params.data.real)
         else:
             masks = collection / "masks" / source
-        meta = import_masks(collection, source, detect_format(masks), masks, DATA / "masks" / key,
+        meta = import_masks(collection, source, detect_mask_format(masks), masks, DATA / "masks" / key,
                             chain=chain, on_bad_record=params.data.on_bad_record, progress=True)
     except DataError as e:
         raise SystemExit(f"error: {e}") from None

@@ -411,6 +411,10 @@ def detect_mask_format(folder: str | os.PathLike) -> str:
     layout -> voc, SBD's inst/ -> hariharan, <class>.mat files -> cmr, another .json
     -> detectron2, .png files -> png)."""
     d = Path(folder)
+    if not d.is_dir():
+        raise DataError(
+            d, None, None, "mask folder does not exist", reason="missing_file"
+        )
     if (d / "instances.json").is_file():
         return "coco_rle"
     if (d / "SegmentationObject").is_dir():

@@ -27,6 +27,7 @@ from tests.data.masks._scenes import (
     sbd_scene,
     square_poly,
     write_cmr,
+    write_mask_png,
     write_sbd_inst,
 )
 
@@ -368,3 +369,19 @@ def test_cmr_polygons_match_image_and_record(tmp_path):
     meta = import_masks(col, "gt", "cmr", cmr, tmp_path / "out3", on_bad_record="skip")
     assert meta["written"] == 0 and meta["skipped"] == {"missing_field": 4}
     assert meta["dropped_ids"] == {"no_cmr_file": ["abus"]}
+
+
+def test_detect_mask_format_by_content(tmp_path):
+    d = tmp_path / "seg"
+    d.mkdir()
+    with pytest.raises(DataError, match="cannot tell the mask format"):
+        detect_mask_format(d)
+    write_mask_png(d / "o1.png", rect(1, 1, 5, 5))
+    (d / "meta.json").write_text("{}")  # an import's own meta.json does not count
+    assert detect_mask_format(d) == "png"
+    (d / "results.json").write_text("[]")
+    assert detect_mask_format(d) == "detectron2"
+    (d / "instances.json").write_text("[]")
+    assert detect_mask_format(d) == "coco_rle"
+    with pytest.raises(DataError, match=r"nope: mask folder does not exist"):
+        detect_mask_format(tmp_path / "nope")
