@@ -145,31 +145,37 @@ def import_masks(
             bad record is skipped.
     """
     collection_dir, chain = Path(collection_dir), list(chain)
-    own = _check_inputs(collection_dir, source, fmt, masks_dir, chain)
+    where = collection_dir if chain or masks_dir is None else Path(masks_dir)
+    _check_choice(source, SOURCES, "source", "source", where)
+    _check_chain(chain)
+    own_input = _check_own_input(collection_dir, source, fmt, masks_dir, chain)
     what = f"import_masks {source}" + (" (with ground truth)" if chain else "")
     bad = BadRecords(on_bad_record, what)
     rows, ctx = _read_collection(collection_dir, bad)
-    gt_ctx = replace(ctx, missing_ok=True)  # a ground-truth folder need not be full
-    gt = [(str(f), open_reader(f, d, gt_ctx)) for f, d in chain]
-    seg = []
-    if own is not None:
-        seg_ctx = replace(
-            ctx,
-            mapping=mapping,
-            category_map=category_map,
-            score_threshold=score_threshold,
-        )
-        seg = [(source, open_reader(*own, seg_ctx))]
+    # a chain folder need not hold every object; the results options are own_input's
+    gt = [(str(f), open_reader(f, d, replace(ctx, missing_ok=True))) for f, d in chain]
+    own = []
+    if own_input is not None:
+        opts = {"mapping": mapping, "category_map": category_map}
+        own_ctx = replace(ctx, score_threshold=score_threshold, **opts)
+        own = [(source, open_reader(*own_input, own_ctx))]
     rows.sort(key=lambda r: r.image)  # decode each image's instances once
     gt_only = set(gt_only_splits) if chain else set()
-    tally = _Tally(won=Counter({name: 0 for name, _ in gt + seg}))
+    tally = _Tally(won=Counter({name: 0 for name, _ in gt + own}))
     desc = f"masks {source}" + ("+gt" if chain else "")
     with atomic_dir(out_dir) as tmp:
         for r in tqdm(rows, desc=desc, disable=not progress):
-            _import_object(r, gt, seg, str(r.split) in gt_only, tmp, bad, tally)
-        how = {"own": own, "score_threshold": score_threshold}
-        meta = _meta(collection_dir, source, how, chain, gt_only, gt + seg, rows, tally)
-        meta |= bad.summary()
+            _import_object(r, gt, own, str(r.split) in gt_only, tmp, bad, tally)
+        meta = {
+            "format_version": FORMAT_VERSION,
+            "source": source,
+            "collection": str(collection_dir),
+            "score_threshold": score_threshold,
+            "objects": len(rows),
+            **tally.counts(),
+            **_inputs_meta(own_input, chain, gt_only, gt + own, tally),
+            **bad.summary(),
+        }
         write_json(tmp / "meta.json", meta)
     logger.info(
         "import_masks %s: %d written (won %s), dropped %s, skipped %d",
@@ -195,60 +201,14 @@ class _Tally:
     dropped_ids: dict[str, list[str]] = field(default_factory=lambda: defaultdict(list))
     skipped_ids: list[str] = field(default_factory=list)
 
-
-def _check_inputs(
-    collection_dir: Path,
-    source: str,
-    fmt: str | None,
-    masks_dir: str | os.PathLike | None,
-    chain: list[tuple[str, str | os.PathLike]],
-) -> tuple[str, Path] | None:
-    """Check the arguments of :func:`import_masks`; ``(fmt, masks_dir)`` or None."""
-    where = collection_dir if chain or masks_dir is None else Path(masks_dir)
-    _check_choice(source, SOURCES, "source", "source", where)
-    if (fmt is None) != (masks_dir is None) or (fmt is None and not chain):
-        raise DataError(
-            where,
-            None,
-            "masks_dir",
-            "give fmt and masks_dir, a chain, or both",
-            reason="bad_argument",
-        )
-    names = [str(f) for f, _ in chain]
-    for i, (f, folder) in enumerate(chain):
-        _check_choice(f, MASK_FORMATS, "fmt", "format", Path(folder))
-        if f in names[:i]:
-            raise DataError(
-                folder,
-                None,
-                f"chain[{i}]",
-                f"mask format {f!r} appears twice in the chain",
-                reason="bad_argument",
-            )
-        check_mask_folder(f, folder, f"chain[{i}]")
-    if fmt is None:
-        return None
-    masks_dir = Path(masks_dir)
-    _check_choice(fmt, MASK_FORMATS, "fmt", "format", masks_dir)
-    if not masks_dir.is_dir():
-        raise DataError(
-            masks_dir,
-            None,
-            "masks_dir",
-            "mask folder does not exist",
-            reason="missing_file",
-        )
-    if fmt in ("hariharan", "cmr"):
-        check_mask_folder(fmt, masks_dir, "masks_dir")
-    if source in names:
-        raise DataError(
-            masks_dir,
-            None,
-            "source",
-            f"source name {source!r} clashes with a chain format",
-            reason="bad_argument",
-        )
-    return fmt, masks_dir
+    def counts(self) -> dict:
+        """``written``, ``dropped`` / ``dropped_ids`` and ``skipped_ids``."""
+        return {
+            "written": int(sum(self.won.values())),
+            "dropped": dict(sorted(self.dropped.items())),
+            "dropped_ids": {k: sorted(v) for k, v in sorted(self.dropped_ids.items())},
+            "skipped_ids": sorted(self.skipped_ids),
+        }
 
 
 def _check_choice(
@@ -263,6 +223,63 @@ def _check_choice(
             f"unknown mask {what} {value!r} (known: {list(known)})",
             reason="bad_argument",
         )
+
+
+def _check_chain(chain: list[tuple[str, str | os.PathLike]]) -> None:
+    """Known formats, each at most once, folders of the right layout."""
+    names = [str(f) for f, _ in chain]
+    for i, (f, folder) in enumerate(chain):
+        _check_choice(f, MASK_FORMATS, "fmt", "format", Path(folder))
+        if f in names[:i]:
+            raise DataError(
+                folder,
+                None,
+                f"chain[{i}]",
+                f"mask format {f!r} appears twice in the chain",
+                reason="bad_argument",
+            )
+        check_mask_folder(f, folder, f"chain[{i}]")
+
+
+def _check_own_input(
+    collection_dir: Path,
+    source: str,
+    fmt: str | None,
+    masks_dir: str | os.PathLike | None,
+    chain: list[tuple[str, str | os.PathLike]],
+) -> tuple[str, Path] | None:
+    """``(fmt, masks_dir)`` checked, or None for a chain alone."""
+    if (fmt is None) != (masks_dir is None) or (fmt is None and not chain):
+        raise DataError(
+            collection_dir,
+            None,
+            "masks_dir",
+            "give fmt and masks_dir, a chain, or both",
+            reason="bad_argument",
+        )
+    if fmt is None:
+        return None
+    masks_dir = Path(masks_dir)
+    _check_choice(fmt, MASK_FORMATS, "fmt", "format", masks_dir)
+    if not masks_dir.is_dir():
+        raise DataError(
+            masks_dir,
+            None,
+            "masks_dir",
+            "mask folder does not exist",
+            reason="missing_file",
+        )
+    if fmt in ("hariharan", "cmr"):
+        check_mask_folder(fmt, masks_dir, "masks_dir")
+    if source in (f for f, _ in chain):
+        raise DataError(
+            masks_dir,
+            None,
+            "source",
+            f"source name {source!r} clashes with a chain format",
+            reason="bad_argument",
+        )
+    return fmt, masks_dir
 
 
 def _read_collection(collection_dir: Path, bad: BadRecords) -> tuple[list, ReadContext]:
@@ -291,15 +308,20 @@ def _read_collection(collection_dir: Path, bad: BadRecords) -> tuple[list, ReadC
 def _import_object(
     r: Any,
     gt: list[tuple[str, MaskReader]],
-    seg: list[tuple[str, MaskReader]],
+    own: list[tuple[str, MaskReader]],
     gt_only: bool,
     out: Path,
     bad: BadRecords,
     tally: _Tally,
 ) -> None:
-    """Write the mask of one object (row ``r``) into ``out`` and count what happened."""
+    """Write the mask of one object (row ``r``) into ``out`` and count what happened.
+
+    ``gt``: the chain's readers; ``own``: the one of ``fmt`` / ``masks_dir`` (or
+    none); ``gt_only``: the object's split takes ground truth only.
+    """
+    readers = gt if gt_only else gt + own
     try:
-        winner, mask, reason = _first_mask(r, gt if gt_only else gt + seg, tally.missed)
+        winner, mask, reason = _first_mask(r, readers, tally.missed)
     except DataError as err:
         bad(err)
         tally.skipped_ids.append(r.id)
@@ -307,7 +329,7 @@ def _import_object(
     if winner is None:
         if gt_only:
             reason = "no_gt_mask_for_test"
-        elif not seg:
+        elif not own:
             reason = "no_gt_mask"
         tally.dropped[reason] += 1
         tally.dropped_ids[reason].append(r.id)
@@ -336,42 +358,35 @@ def _first_mask(
     return None, None, reason
 
 
-def _meta(
-    collection_dir: Path,
-    source: str,
-    how: dict,
+def _inputs_meta(
+    own_input: tuple[str, Path] | None,
     chain: list[tuple[str, str | os.PathLike]],
     gt_only: set[str],
     readers: list[tuple[str, MaskReader]],
-    rows: list,
     tally: _Tally,
 ) -> dict:
-    """``meta.json`` of an import, less the skipped-record summary."""
-    meta = {
-        "format_version": FORMAT_VERSION,
-        "source": source,
-        "collection": str(collection_dir),
-        "score_threshold": how["score_threshold"],
-        "objects": len(rows),
-        "written": int(sum(tally.won.values())),
-        "dropped": dict(sorted(tally.dropped.items())),
-        "dropped_ids": {k: sorted(v) for k, v in sorted(tally.dropped_ids.items())},
-        "skipped_ids": sorted(tally.skipped_ids),
-    }
+    """The part of ``meta.json`` that names the inputs and who won.
+
+    One input: its ``fmt`` and ``masks_dir`` (and ``match_stats`` if any). With a
+    chain: ``fmt`` = ``fallback``, the chain and the segmenter (``own_input``), the
+    ground-truth-only splits, ``won``, ``mask_sources``, ``missed`` and the
+    ``match_stats`` of every input that has some.
+    """
     stats = {n: dict(sorted(rd.stats.items())) for n, rd in readers if rd.stats}
-    own = how["own"]
-    if not chain:  # one input: its own fmt and folder
-        meta |= {"fmt": own[0], "masks_dir": str(own[1])}
-        if stats:
-            meta["match_stats"] = stats[source]
-        return meta
-    return meta | {
+    if not chain:
+        fmt, masks_dir = own_input
+        meta = {"fmt": fmt, "masks_dir": str(masks_dir)}
+        return meta | ({"match_stats": next(iter(stats.values()))} if stats else {})
+    missed = tally.missed
+    return {
         "fmt": "fallback",
         "chain": [{"fmt": f, "dir": str(d)} for f, d in chain],
-        "segmenter": {"fmt": own[0], "dir": str(own[1])} if own else None,
+        "segmenter": (
+            {"fmt": own_input[0], "dir": str(own_input[1])} if own_input else None
+        ),
         "gt_only_splits": sorted(gt_only),
         "won": dict(tally.won),
         "mask_sources": dict(sorted(tally.mask_sources.items())),
-        "missed": {n: dict(sorted(c.items())) for n, c in sorted(tally.missed.items())},
+        "missed": {n: dict(sorted(c.items())) for n, c in sorted(missed.items())},
         "match_stats": stats,
     }
