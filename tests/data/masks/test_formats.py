@@ -239,8 +239,12 @@ def test_hariharan_sbd_inst_mat(tmp_path):
         {"id": "s2", "image": "2008_000001", "bbox": (4, 4, 20, 20), "truncated": True},
         {"id": "s3", "image": "2008_000001", "bbox": (22, 0, 40, 30)},
         {"id": "s4", "image": "2008_000009", "bbox": (4, 4, 20, 20)},
-        {"id": "s5", "image": "2008_000001", "bbox": (5, 18, 10, 23),
-         "category": "bus"},
+        {
+            "id": "s5",
+            "image": "2008_000001",
+            "bbox": (5, 18, 10, 23),
+            "category": "bus",
+        },
     ]
     col = make_collection(tmp_path / "col", objs)
     sbd = tmp_path / "benchmark_RELEASE" / "dataset"
