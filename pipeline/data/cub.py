@@ -65,7 +65,7 @@ from pipeline.data.errors import DataError
 from pipeline.data.images import image_size, write_mask
 from pipeline.data.importer import Camera, CollectionWriter, SourceRow, parse_splits
 from pipeline.data.manifest import check_bbox, check_camera
-from pipeline.data.masks import apply_bbox_rule
+
 from pipeline.data.matlab import (
     as_array,
     as_float,
@@ -75,6 +75,7 @@ from pipeline.data.matlab import (
     load_mat,
     matlab_box_to_continuous,
 )
+from pipeline.data.boxes import apply_bbox_rule
 from pipeline.data.schema import FORMAT_VERSION
 from pipeline.geometry.quaternion import matrix_to_quaternion
 

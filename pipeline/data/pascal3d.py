@@ -95,7 +95,7 @@ from pipeline.data.errors import DataError
 from pipeline.data.images import image_size, read_mask
 from pipeline.data.importer import Camera, CollectionWriter, SourceRow, parse_splits
 from pipeline.data.manifest import check_bbox, check_camera, write_manifest
-from pipeline.data.masks import apply_bbox_rule, detect_mask_format, import_masks
+from pipeline.data.masks import detect_mask_format, import_masks
 from pipeline.data.matlab import (
     as_array,
     as_float,
@@ -105,6 +105,7 @@ from pipeline.data.matlab import (
     load_mat,
     matlab_box_to_continuous,
 )
+from pipeline.data.boxes import apply_bbox_rule
 from pipeline.data.schema import P3D_CLASSES
 from pipeline.geometry.quaternion import matrix_to_quaternion
 

@@ -13,7 +13,6 @@ from typing import NamedTuple
 
 import torch
 
-from pipeline.geometry.checks import check_shape
 from pipeline.render.rasterize import _face_table, _image_hw, check_inputs, face_pixel_pairs
 from pipeline.render.texture import face_sphere_uv_colors
 

@@ -61,14 +61,14 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 from PIL import Image
-from pycocotools import mask as mask_utils
 from tqdm import tqdm
 
 from pipeline.atomic import atomic_dir
 from pipeline.data.manifest import manifest_frame, write_manifest
 from pipeline.config import SynthParams
 from pipeline.data import schema
-from pipeline.data.masks import mask_bbox
+from pipeline.data.boxes import mask_bbox
+from pipeline.data.masks.formats import encode_rle
 from pipeline.data.synth.birds import bird_colours, build_bird
 from pipeline.data.synth.parts import Shape, assemble
 from pipeline.data.synth.shapes import P3D_SUBTYPE_NAMES, build_p3d
@@ -368,14 +368,6 @@ def coarse_mask(
     return out
 
 
-def _rle(mask: np.ndarray) -> dict:
-    enc = mask_utils.encode(np.asfortranarray(mask.astype(np.uint8)))
-    return {
-        "size": [int(enc["size"][0]), int(enc["size"][1])],
-        "counts": enc["counts"].decode("ascii"),
-    }
-
-
 def detections(
     image: str,
     category: str,
@@ -399,7 +391,7 @@ def detections(
             "image": image,
             "category": category,
             "score": round(score, 4),
-            "segmentation": _rle(main),
+            "segmentation": encode_rle(main),
         }
     ]
     u = rng.random(3)
@@ -411,7 +403,7 @@ def detections(
                     "image": image,
                     "category": category,
                     "score": round(float(rng.uniform(0.05, 0.45)), 4),
-                    "segmentation": _rle(blob),
+                    "segmentation": encode_rle(blob),
                 }
             )
     if u[1] < 0.2 and fine.sum() > 50:  # a fragment of the object, lower score
@@ -426,7 +418,7 @@ def detections(
                     "image": image,
                     "category": category,
                     "score": round(float(rng.uniform(0.1, score - 0.05)), 4),
-                    "segmentation": _rle(frag),
+                    "segmentation": encode_rle(frag),
                 }
             )
     if u[2] < 0.3:  # another category, sometimes scoring higher than the object
@@ -443,7 +435,7 @@ def detections(
                     "image": image,
                     "category": other,
                     "score": round(float(rng.uniform(0.3, 0.999)), 4),
-                    "segmentation": _rle(blob),
+                    "segmentation": encode_rle(blob),
                 }
             )
     order = rng.permutation(len(dets))
