@@ -15,12 +15,13 @@ from pathlib import Path
 
 from pipeline.data.errors import DataError
 from pipeline.data.masks import detect_mask_format, gt_mask_chain, import_masks
+from pipeline.settings import split_mask_set
 from stages.common import DATA, params_or_exit
 
 
 def main(key: str) -> None:
     params = params_or_exit()
-    dataset, source = key.split("-", 1)
+    dataset, source = split_mask_set(key)
     collection = DATA / "source" / dataset
     chain = []
     try:

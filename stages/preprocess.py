@@ -9,19 +9,21 @@ import sys
 
 from pipeline.data.errors import DataError
 from pipeline.data.preprocess import preprocess
+from pipeline.settings import split_mask_set
 from stages.common import DATA, params_or_exit
 
 
 def main(key: str) -> None:
     params = params_or_exit()
-    dataset, source = key.split("-", 1)
+    dataset, source = split_mask_set(key)
     try:
         meta = preprocess(DATA / "source" / dataset, DATA / "masks" / key, DATA / "preprocessed" / key,
                           params.preprocess.image_size, params.preprocess.pad_factor,
                           on_bad_record=params.data.on_bad_record, mask_source=source)
     except DataError as e:
         raise SystemExit(f"error: {e}") from None
-    print(f"preprocess@{key}: {meta.get('counts', '')}")
+    crops = ", ".join(f"{split} {m['total']}" for split, m in meta.items())
+    print(f"preprocess@{key}: {crops} crops")
 
 
 if __name__ == "__main__":
