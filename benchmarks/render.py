@@ -108,7 +108,7 @@ def worker(size, batch, device_name, repeats):
         loss.backward()
 
     with torch.no_grad():
-        from pipeline.render.rasterize import cutoff_radius, face_pixel_pairs
+        from pipeline.render.pairs import cutoff_radius, face_pixel_pairs
 
         fxy = proj[:, faces].reshape(-1, 3, 3)[..., :2]
         pairs = face_pixel_pairs(fxy, size, size, cutoff_radius(1e-5, 1e-4))[0].numel()

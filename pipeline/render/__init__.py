@@ -1,13 +1,8 @@
 """Rendering: the differentiable soft rasterizer and the exact z-buffer one."""
 
 from pipeline.render.exact import ExactRasterOutput, rasterize_exact
-from pipeline.render.rasterize import (
-    RasterOutput,
-    SoftRasterizer,
-    cutoff_radius,
-    face_pixel_pairs,
-    soft_rasterize,
-)
+from pipeline.render.pairs import cutoff_radius, face_pixel_pairs
+from pipeline.render.rasterize import RasterOutput, SoftRasterizer, soft_rasterize
 from pipeline.render.texture import face_sphere_uv_colors, sample_texture
 
 __all__ = [

@@ -13,8 +13,8 @@ from typing import NamedTuple
 
 import torch
 
-from pipeline.geometry.checks import check_shape
-from pipeline.render.rasterize import _face_table, _image_hw, check_inputs, face_pixel_pairs
+from pipeline.render.inputs import check_inputs, image_hw
+from pipeline.render.pairs import face_pixel_pairs, face_table
 from pipeline.render.texture import face_sphere_uv_colors
 
 
@@ -69,7 +69,7 @@ def rasterize_exact(
     """
     texture = check_inputs("rasterize_exact", verts, faces, face_colors, texture, sphere_verts)
     n, nf = verts.shape[0], faces.shape[0]
-    height, width = _image_hw(image_size)
+    height, width = image_hw(image_size)
     device, dtype = verts.device, verts.dtype
     faces = faces.to(device).long()
     npix = n * height * width
@@ -78,7 +78,7 @@ def rasterize_exact(
     face, row, col = face_pixel_pairs(fv[..., :2], height, width, 1e-6)
     px = (2 * col + 1).to(dtype) / width - 1.0
     py = (2 * row + 1).to(dtype) / height - 1.0
-    G = _face_table(fv, with_z=True).index_select(1, face)  # (19, P)
+    G = face_table(fv, with_z=True).index_select(1, face)  # (19, P)
     # cross(e_k, p - v_k) * 1/(2A) is the barycentric of corner k + 2.
     cross = G[6:9] * (py - G[3:6]) - G[9:12] * (px - G[0:3])  # (3, P)
     bary = (cross.roll(-1, dims=0) * G[15]).T  # (P, 3)

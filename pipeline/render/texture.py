@@ -122,13 +122,32 @@ def face_sphere_uv_colors(
     check_shape(texture, "N C H W", "texture")
     check_shape(face_sphere_verts, "F 3 3", "face_sphere_verts")
     check_shape(bary, "Q 3", "bary")
-    return _sphere_uv_planes(
+    return face_sphere_uv_planes(
         texture, face_sphere_verts, face_index, num_faces, bary.T
     ).T
 
 
-def _sphere_uv_planes(texture, face_sphere_verts, face_index, num_faces, bary):
-    """:func:`face_sphere_uv_colors` with (3, Q) barycentrics, returning (C, Q)."""
+def face_sphere_uv_planes(
+    texture: torch.Tensor,
+    face_sphere_verts: torch.Tensor,
+    face_index: torch.Tensor,
+    num_faces: int,
+    bary: torch.Tensor,
+) -> torch.Tensor:
+    """:func:`face_sphere_uv_colors` channels first, without shape checks.
+
+    The soft rasterizer's inner lookup: its per-pair buffers are (3, Q) rows.
+
+    Args:
+        texture: (N, C, Ht, Wt) float.
+        face_sphere_verts: (F, 3, 3) float, reference-sphere corners of each face.
+        face_index: (Q,) long, batched face index ``n * F + f``.
+        num_faces: F.
+        bary: (3, Q) float, barycentrics (treated as constants).
+
+    Returns:
+        (C, Q) float.
+    """
     with torch.no_grad():
         batch = torch.div(face_index, num_faces, rounding_mode="floor")
         f = face_index - batch * num_faces
