@@ -47,6 +47,7 @@ vertex positions get none through the texture coordinates.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import NamedTuple
 
 import torch
@@ -77,6 +78,150 @@ class RasterOutput(NamedTuple):
     alpha: torch.Tensor
 
 
+@dataclass(frozen=True)
+class _Call:
+    """Sizes and settings of one :func:`soft_rasterize` call (forward and backward).
+
+    Attributes:
+        batch: N.
+        height: H.
+        width: W.
+        num_faces: F, faces per mesh; batched face ``m = n F + f``.
+        sigma: coverage sharpness.
+        gamma: depth-softmax temperature.
+        eps: ``zbar`` of the background term.
+        znear: depth mapped to ``zbar = 1``.
+        zfar: depth mapped to ``zbar = 0``.
+    """
+
+    batch: int
+    height: int
+    width: int
+    num_faces: int
+    sigma: float
+    gamma: float
+    eps: float
+    znear: float
+    zfar: float
+
+    @property
+    def npix(self) -> int:
+        """N H W, the number of batched pixels."""
+        return self.batch * self.height * self.width
+
+    @property
+    def num_batched_faces(self) -> int:
+        """M = N F."""
+        return self.batch * self.num_faces
+
+
+class _CoverageTerms(NamedTuple):
+    """Silhouette terms of the P enumerated (pixel, face) pairs, kept for backward.
+
+    Outside pairs beyond the cut-off keep zero terms (they are dropped).
+
+    Attributes:
+        pix: (P,) long, batched pixel ``n H W + i W + j``.
+        kedge: (P,) long, edge slot ``3 m + k`` of the face's edge closest to the
+            pixel centre (edge k runs from corner k to k + 1).
+        logq: (P,) float, ``log(1 - D)``.
+        sD: (P,) float, ``delta D``.
+        t: (P,) float, position of the closest point on edge k (0 at corner k).
+        rx: (P,) float, x of the pixel centre minus the closest point.
+        ry: (P,) float, y of it.
+    """
+
+    pix: torch.Tensor
+    kedge: torch.Tensor
+    logq: torch.Tensor
+    sD: torch.Tensor
+    t: torch.Tensor
+    rx: torch.Tensor
+    ry: torch.Tensor
+
+
+class _DepthCandidates(NamedTuple):
+    """Colour inputs of the P pairs, alive only until the colour pairs are chosen.
+
+    Attributes:
+        face: (P,) long, batched face m.
+        zbar: (P,) float, normalised depth (1 near, 0 far); -1e30 for pairs that
+            take no part in the colour.
+        raw_bary: (3, P) float, unclipped barycentrics of the pixel centre.
+    """
+
+    face: torch.Tensor
+    zbar: torch.Tensor
+    raw_bary: torch.Tensor
+
+
+class _ColorPairs(NamedTuple):
+    """The Q pairs that carry colour weight, and the background term.
+
+    Attributes:
+        q: (Q,) long, index of the pair among the P pairs (unique).
+        pix: (Q,) long, batched pixel.
+        pixn: (Q,) long, flat index of channel 0 of that pixel in (N, 3, H, W).
+        face: (Q,) long, batched face m.
+        sD: (Q,) float, ``delta D``.
+        omD: (Q,) float, ``1 - D``.
+        E: (Q,) float, ``exp((zbar - zmax) / gamma)``.
+        raw_bary: (3, Q) float, unclipped barycentrics.
+        zmax: (N H W,) float, SoftRas' per-pixel maximum of ``zbar``, background
+            included.
+        background: (3,) float, background colour.
+    """
+
+    q: torch.Tensor
+    pix: torch.Tensor
+    pixn: torch.Tensor
+    face: torch.Tensor
+    sD: torch.Tensor
+    omD: torch.Tensor
+    E: torch.Tensor
+    raw_bary: torch.Tensor
+    zmax: torch.Tensor
+    background: torch.Tensor
+
+
+@dataclass(frozen=True)
+class _ForwardPairs:
+    """What the no-grad forward computed, handed to :class:`_SoftAggregate`.
+
+    It must never hold an output of the Function: output -> grad_fn -> ctx ->
+    record -> output is a cycle only the slow cyclic GC breaks, keeping hundreds
+    of MB alive per step.
+
+    Attributes:
+        call: sizes and settings.
+        table: (16 or 19, M) float, :func:`face_table` of the batched faces.
+        coverage: silhouette terms of the P pairs.
+        color: the colour pairs, None for a silhouette-only call.
+    """
+
+    call: _Call
+    table: torch.Tensor
+    coverage: _CoverageTerms
+    color: _ColorPairs | None
+
+
+class _Blend(NamedTuple):
+    """Per-pixel sums of :class:`_SoftAggregate`'s forward, reused by its backward.
+
+    Attributes:
+        S: (N H W,) float, ``sum_j log(1 - D_j)``.
+        Z: (N H W,) float, the softmax normaliser (background included); None
+            without colour.
+        e: (Q,) float, the softmax weights ``D E`` of the colour pairs; None
+            without colour.
+        colors: (3, Q) float, colour of each colour pair (Q = 0 without colour).
+    """
+
+    S: torch.Tensor
+    Z: torch.Tensor | None
+    e: torch.Tensor | None
+    colors: torch.Tensor
+
 
 def _scatter(size: int, index: torch.Tensor, src: torch.Tensor) -> torch.Tensor:
     return torch.zeros(size, dtype=src.dtype, device=src.device).scatter_add_(
@@ -93,149 +238,6 @@ def _chunks(total: int, device: torch.device):
     """
     step = _CPU_CHUNK if device.type == "cpu" else max(total, 1)
     return [(a, min(a + step, total)) for a in range(0, total, step)] or [(0, 0)]
-
-
-class _State:
-    """What the no-grad forward computed, shared with the autograd Function."""
-
-
-class _SoftAggregate(torch.autograd.Function):
-    """(face verts, colours of the colour pairs) -> (alpha, rgb), analytic backward.
-
-    The per-pair quantities are computed without autograd by ``soft_rasterize``
-    and handed over in ``st``; the tensor inputs are there for autograd only.
-    ``colors`` is (3, Q); ``rgb`` comes out as (N, 3, H, W).
-    """
-
-    @staticmethod
-    def forward(ctx, face_verts, colors, st):  # noqa: ARG004
-        S = _scatter(st.npix, st.pix, st.logq)  # sum of log(1 - D) per pixel
-        alpha = -torch.expm1(S)
-        ctx.st = st
-        ctx.set_materialize_grads(False)  # an unused output skips its backward
-        st.S = S
-        if st.has_color:
-            n, hw = st.npix // (st.height * st.width), st.height * st.width
-            e = st.sD_q.abs().mul_(st.E_q)  # (Q,) softmax weights D E
-            bg = torch.exp((st.eps - st.m) / st.gamma)  # (npix,) background weight
-            Z = bg.scatter_add(0, st.pix_q, e)
-            num = bg.view(n, 1, hw) * st.background.view(1, 3, 1)  # (N, 3, HW)
-            flat = num.view(-1)
-            for c in range(3):  # channel c of pixel p is at pixn + c HW
-                flat[c * hw :].scatter_add_(0, st.pixn_q, e * colors[c])
-            rgb = num.div_(Z.view(n, 1, hw))
-            st.Z, st.e, st.colors = Z, e, colors
-            rgb = rgb.view(n, 3, st.height, st.width)
-            ctx.save_for_backward(rgb)  # version check: backward needs it unmodified
-        else:
-            rgb = alpha.new_zeros(0)
-            ctx.mark_non_differentiable(rgb)
-        return alpha, rgb
-
-    @staticmethod
-    @torch.autograd.function.once_differentiable
-    def backward(ctx, g_alpha, g_rgb):
-        st = ctx.st
-        # st must never hold an output: output -> grad_fn -> ctx -> st -> output is a
-        # cycle only the slow cyclic GC breaks, keeping hundreds of MB alive per step.
-        rgb_flat = ctx.saved_tensors[0].reshape(-1) if st.has_color else None
-        M = st.num_faces
-        dev, dtype = st.sD.device, st.sD.dtype
-        g_face = torch.zeros(9, M, dtype=dtype, device=dev)  # [3 i + c, m]
-        g_color, g_d2_color = None, None
-        if st.has_color and g_rgb is not None and st.q.numel() > 0:
-            g_flat = g_rgb.contiguous().view(-1)
-            g_color = torch.empty_like(st.colors)
-            g_d2_color = torch.zeros(st.pix.shape[0], dtype=dtype, device=dev)
-            for a, b in _chunks(st.q.shape[0], dev):
-                _color_backward(st, rgb_flat, g_flat, a, b, g_face, g_color, g_d2_color)
-        # Accumulators per edge slot (face, k) of the distance gradient, as
-        # sum g (1 - t) r (x, y) and sum g t r (x, y); see _edge_grad.
-        acc = torch.zeros(4, 3 * M, dtype=dtype, device=dev)
-        # alpha = 1 - exp(S), S = sum log(1 - D): dalpha/dd2 = exp(S) delta D / sigma.
-        if g_alpha is not None:
-            g_pix = g_alpha.reshape(-1) * torch.exp(st.S) * (1.0 / st.sigma)  # (npix,)
-        for a, b in _chunks(st.pix.shape[0], dev):
-            if g_alpha is not None:
-                g_d2 = g_pix.index_select(0, st.pix[a:b]).mul_(st.sD[a:b])
-                if g_d2_color is not None:
-                    g_d2.add_(g_d2_color[a:b])
-            elif g_d2_color is not None:
-                g_d2 = g_d2_color[a:b]
-            else:
-                break
-            _edge_grad(acc, g_d2, st.rx[a:b], st.ry[a:b], st.t[a:b], st.kedge[a:b])
-        acc = acc.view(4, M, 3)
-        # Vertex k gets the (1 - t) part of edge k and the t part of edge k - 1.
-        g_face[0::3] += (acc[0] + acc[2].roll(1, dims=1)).T
-        g_face[1::3] += (acc[1] + acc[3].roll(1, dims=1)).T
-        return g_face.T.reshape(M, 3, 3), g_color, None
-
-
-def _edge_grad(acc, g_d2, rx, ry, t, kedge):
-    """Accumulate dL/dd2 into the edge-slot accumulators (envelope theorem).
-
-    Only the closest point on the closest edge moves d2: with r = p - q,
-    dd2/dv_k = -2 (1 - t) r and dd2/dv_{k+1} = -2 t r.
-    """
-    w = g_d2 * -2.0
-    gx, gy = w * rx, w.mul_(ry)
-    gxt, gyt = gx * t, gy * t
-    acc[0].scatter_add_(0, kedge, gx.sub_(gxt))
-    acc[1].scatter_add_(0, kedge, gy.sub_(gyt))
-    acc[2].scatter_add_(0, kedge, gxt)
-    acc[3].scatter_add_(0, kedge, gyt)
-
-
-def _color_backward(st, rgb_flat, g_flat, a, b, g_face, g_color, g_d2_color):
-    """Gradient of the colour softmax for colour pairs a:b (in place)."""
-    hw = st.height * st.width
-    pixn, face = st.pixn_q[a:b], st.face_q[a:b]
-    E, e = st.E_q[a:b], st.e[a:b]
-    invZ = 1.0 / st.Z.index_select(0, st.pix_q[a:b])
-    h = torch.zeros_like(e)  # dL/de = sum_c gI_c (c_c - I_c) / Z
-    gI = []
-    for c in range(3):
-        g_c = g_flat[c * hw :].index_select(0, pixn)
-        diff = st.colors[c, a:b] - rgb_flat[c * hw :].index_select(0, pixn)
-        h.addcmul_(g_c, diff)
-        gI.append(g_c)
-    h.mul_(invZ)
-    ez = e * invZ
-    for c in range(3):
-        torch.mul(gI[c], ez, out=g_color[c, a:b])
-    # e = D E: de/dd2 = E delta D (1 - D) / sigma.
-    g_d2 = (h * E).mul_(st.sD_q[a:b]).mul_(st.omD_q[a:b]).mul_(1.0 / st.sigma)
-    g_d2_color.index_copy_(0, st.q[a:b], g_d2)  # q is unique
-    gz = (h * e).mul_(-1.0 / (st.gamma * (st.zfar - st.znear)))  # dL/dz
-    # z = sum_i c_i z_i / s with c = clamp(w, 0, 1), s = sum c.
-    G = st.table.index_select(1, face)  # (19, c)
-    raw = st.raw_bary_q[:, a:b]  # (3, c)
-    cl = raw.clamp(0.0, 1.0)
-    s = cl.sum(0).clamp_min_(1e-12)
-    bary = cl.div_(s)
-    zf = G[16:19]
-    z = (bary * zf).sum(0)
-    for i in range(3):
-        g_face[3 * i + 2].scatter_add_(0, face, bary[i] * gz)
-    # dz/dw_i = (z_i - z) / s where 0 < w_i < 1; w_i = N_i / (2A) with
-    # N_i = cross(v_{i+1} - p, v_{i+2} - p) and 2A = sum N_j.
-    inner = torch.gt(raw, 0.0, out=torch.empty_like(raw))
-    inner.mul_(torch.lt(raw, 1.0, out=torch.empty_like(raw)))
-    g_w = (zf - z).mul_(inner).mul_(gz / s)  # (3, c)
-    g_n = (g_w - (g_w * raw).sum(0)).mul_(G[15])
-    rem = st.pix_q[a:b] % hw
-    px = (2 * (rem % st.width) + 1).to(raw.dtype) / st.width - 1.0
-    py = (2 * torch.div(rem, st.width, rounding_mode="floor") + 1).to(raw.dtype)
-    py = py / st.height - 1.0
-    qx, qy = G[0:3] - px, G[3:6] - py  # corners relative to p
-    for k in range(3):
-        prev, nxt = (k - 1) % 3, (k + 1) % 3
-        # dN_prev/dv_k = (qy_{k+1}, -qx_{k+1}); dN_next/dv_k = (-qy_{k-1}, qx_{k-1}).
-        gx = g_n[prev] * qy[nxt] - g_n[nxt] * qy[prev]
-        gy = g_n[nxt] * qx[prev] - g_n[prev] * qx[nxt]
-        g_face[3 * k].scatter_add_(0, face, gx)
-        g_face[3 * k + 1].scatter_add_(0, face, gy)
 
 
 def _run_table(sp: Spans, table: torch.Tensor, nf: int, height: int, width: int):
@@ -320,99 +322,189 @@ def _block_layout(counts: list, cpu: bool) -> list:
     return blocks
 
 
-def _pairs_forward(st, sp, table, nf, height, width, radius, dtype):
-    """Per-pair coverage terms (and colour depths) into P-sized buffers.
+class _ClosestEdge(NamedTuple):
+    """Per pair of an (L, runs) block: the closest boundary point, raw barycentrics.
 
-    Per pair, with p the pixel centre and edge k from corner k to k + 1:
+    Attributes:
+        d2: (L, runs) float, squared distance to the triangle's boundary.
+        t: (L, runs) float, position of the closest point on its edge.
+        rx: (L, runs) float, x of the pixel centre minus the closest point.
+        ry: (L, runs) float, y of it.
+        edge: (L, runs) float, index k in {0, 1, 2} of the closest edge.
+        bary: three (L, runs) float, raw barycentric of corner 0, 1, 2.
+    """
+
+    d2: torch.Tensor
+    t: torch.Tensor
+    rx: torch.Tensor
+    ry: torch.Tensor
+    edge: torch.Tensor
+    bary: tuple[torch.Tensor, torch.Tensor, torch.Tensor]
+
+
+def _block(buf: torch.Tensor, start: int, length: int, runs: int) -> torch.Tensor:
+    """The (L, runs) view of a block's slice of a P-sized buffer."""
+    return buf[start : start + length * runs].view(length, runs)
+
+
+def _closest_edge(r: torch.Tensor, px: torch.Tensor) -> _ClosestEdge:
+    """Closest edge of each pair of a block, from its per-run rows ``r``.
+
+    With p the pixel centre and edge k from corner k to k + 1:
     ``t_k = clamp(<p - v_k, e_k> / |e_k|^2, 0, 1)``, ``r_k = p - v_k - t_k e_k``,
     ``d2 = min_k |r_k|^2``, barycentric of corner k + 2 = ``cross(e_k, p - v_k) /
-    (2A)``. SoftRas terms with ``y = d2 / sigma``, ``e = exp(-y)``:
-    ``log(1 - D) = -log(1 + e) - [inside] y`` and ``delta D = [inside] - e/(1+e)``,
-    exact for both signs. Outside pairs beyond the cut-off get 0 (dropped).
+    (2A)``.
+
+    Args:
+        r: (C, runs) float, the block's columns of :func:`_run_table`'s ``rt``.
+        px: (L, runs) float, x of the pixel centres.
     """
-    dev = table.device
-    rt, pix0, face, nc, blocks = _run_table(sp, table, nf, height, width)
+    bary = [None, None, None]
+    for k in range(3):
+        vx, ex, ey, apy, a_, b_, c_, d_ = r[1 + 8 * k : 9 + 8 * k]
+        apx = px - vx
+        tk = torch.addcmul(b_, apx, a_).clamp_(0.0, 1.0)
+        rxk = torch.addcmul(apx, tk, ex, value=-1.0)
+        ryk = torch.addcmul(apy, tk, ey, value=-1.0)
+        d2k = (rxk * rxk).addcmul_(ryk, ryk)
+        bary[(k + 2) % 3] = torch.addcmul(c_, apx, d_, value=-1.0)
+        if k == 0:
+            d2, t, rx, ry = d2k, tk, rxk, ryk
+            edge = torch.zeros_like(px)
+        else:
+            # Float masks and lerp: much faster than boolean ``where`` on CPU.
+            closer = torch.lt(d2k, d2, out=torch.empty_like(px))
+            d2 = torch.minimum(d2, d2k)
+            t = torch.lerp(t, tk, closer)
+            rx = torch.lerp(rx, rxk, closer)
+            ry = torch.lerp(ry, ryk, closer)
+            edge.addcmul_(closer, k - edge)
+    return _ClosestEdge(d2, t, rx, ry, edge, tuple(bary))
+
+
+def _store_coverage(out, at, ce, r, pad_idx, neg_inv_sigma, cut2) -> torch.Tensor:
+    """Write one block's silhouette terms into ``out`` (a :class:`_CoverageTerms`).
+
+    SoftRas terms with ``y = d2 / sigma``, ``e = exp(-y)``: ``log(1 - D) =
+    -log(1 + e) - [inside] y`` and ``delta D = [inside] - e/(1+e)``, exact for
+    both signs. Outside pairs beyond the cut-off get 0 (dropped).
+
+    Args:
+        out: the P-sized buffers; ``pix`` and ``kedge`` are not written here.
+        at: offset of the block in them.
+        ce: the block's :class:`_ClosestEdge`.
+        r: (C, runs) float, the block's per-run rows.
+        pad_idx: (L, 1) float slot indices when the block mixes run lengths (its
+            shorter runs are padded), else None.
+        neg_inv_sigma: ``-1 / sigma``.
+        cut2: squared cut-off radius.
+
+    Returns:
+        (L, runs) float, 1 for the pairs kept, 0 for dropped ones and padding.
+    """
+    length, runs = ce.d2.shape
+    wmin = torch.minimum(torch.minimum(ce.bary[0], ce.bary[1]), ce.bary[2])
+    ins = torch.gt(wmin, 0.0, out=torch.empty_like(ce.d2))  # strictly inside
+    far = torch.ge(ce.d2, cut2, out=torch.empty_like(ce.d2))
+    keep = 1.0 - far + far * ins  # 0 for outside pairs beyond the cut-off
+    if pad_idx is not None:  # slots past the end of shorter runs
+        keep.mul_(torch.lt(pad_idx, r[-1], out=torch.empty_like(ce.d2)))
+    ex_ = torch.exp(ce.d2 * neg_inv_sigma)
+    one_pe = ex_ + 1.0
+    torch.mul(
+        (torch.log(one_pe).addcmul_(ins, ce.d2, value=-neg_inv_sigma)).neg_(),
+        keep,
+        out=_block(out.logq, at, length, runs),
+    )
+    torch.mul(ins - ex_ / one_pe, keep, out=_block(out.sD, at, length, runs))
+    _block(out.t, at, length, runs).copy_(ce.t)
+    _block(out.rx, at, length, runs).copy_(ce.rx)
+    _block(out.ry, at, length, runs).copy_(ce.ry)
+    return keep
+
+
+def _store_depths(out, at, face, ce, keep, r, call) -> None:
+    """Write one block's colour inputs into ``out`` (a :class:`_DepthCandidates`).
+
+    z is interpolated with the clipped barycentrics; pairs dropped, on degenerate
+    faces or outside [znear, zfar] get ``zbar = -1e30``: never the maximum, never
+    selected.
+
+    Args:
+        out: the P-sized buffers.
+        at: offset of the block in them.
+        face: (runs,) long, batched face of each run.
+        ce: the block's :class:`_ClosestEdge`.
+        keep: (L, runs) float, from :func:`_store_coverage`.
+        r: (C, runs) float, the block's per-run rows (corner depths at 25-27).
+        call: the call's settings.
+    """
+    length, runs = keep.shape
+    zscale = -1.0 / (call.zfar - call.znear)
+    zshift = call.zfar / (call.zfar - call.znear)
+    _block(out.face, at, length, runs).copy_(face.expand(length, runs))
+    c0, c1, c2 = (b.clamp(0.0, 1.0) for b in ce.bary)
+    den = (c0 + c1).add_(c2).clamp_min_(1e-12)
+    z = (c0 * r[25]).addcmul_(c1, r[26]).addcmul_(c2, r[27]).div_(den)
+    zbar = z.mul_(zscale).add_(zshift)
+    valid = keep * r[-2] * torch.ge(zbar, 0.0, out=torch.empty_like(keep))
+    valid.mul_(torch.le(zbar, 1.0, out=torch.empty_like(keep)))
+    torch.add(zbar, valid - 1.0, alpha=1e30, out=_block(out.zbar, at, length, runs))
+    for k in range(3):
+        _block(out.raw_bary[k], at, length, runs).copy_(ce.bary[k])
+
+
+def _pairs_forward(
+    sp: Spans, table: torch.Tensor, call: _Call, radius: float, with_color: bool
+) -> tuple[_CoverageTerms, _DepthCandidates | None]:
+    """Per-pair coverage terms (and colour depths) into P-sized buffers.
+
+    Args:
+        sp: the scanline runs of the batched faces.
+        table: (16 or 19, M) float, :func:`face_table` (19 rows with colour).
+        call: the call's sizes and settings.
+        radius: the cut-off radius.
+        with_color: also compute the :class:`_DepthCandidates`.
+
+    Returns:
+        The coverage terms, and the depth candidates (None without colour).
+    """
+    dev, dtype = table.device, table.dtype
+    rt, pix0, face, nc, blocks = _run_table(
+        sp, table, call.num_faces, call.height, call.width
+    )
     face3 = face * 3
     P = sum(length * n for length, _, n, _ in blocks)
-    st.pix = torch.empty(P, dtype=torch.long, device=dev)
-    st.kedge = torch.empty(P, dtype=torch.long, device=dev)
-    if st.has_color:
-        st.face = torch.empty(P, dtype=torch.long, device=dev)
-    st.logq, st.sD, st.t, st.rx, st.ry = torch.empty(5, P, dtype=dtype, device=dev)
-    if st.has_color:
-        st.zbar = torch.empty(P, dtype=dtype, device=dev)
-        st.w = torch.empty(3, P, dtype=dtype, device=dev)
-        zscale = -1.0 / (st.zfar - st.znear)
-        zshift = st.zfar / (st.zfar - st.znear)
+    pix = torch.empty(P, dtype=torch.long, device=dev)
+    kedge = torch.empty(P, dtype=torch.long, device=dev)
+    cov = _CoverageTerms(pix, kedge, *torch.empty(5, P, dtype=dtype, device=dev))
+    depth = None
+    if with_color:
+        depth = _DepthCandidates(
+            torch.empty(P, dtype=torch.long, device=dev),
+            torch.empty(P, dtype=dtype, device=dev),
+            torch.empty(3, P, dtype=dtype, device=dev),
+        )
     lmax = max((b[0] for b in blocks), default=1)
-    kf = torch.arange(lmax, dtype=dtype, device=dev)[:, None] * (2.0 / width)  # (L, 1)
-    kl = torch.arange(lmax, device=dev)[:, None]
+    kf = torch.arange(lmax, dtype=dtype, device=dev)[:, None] * (2.0 / call.width)
+    kl = torch.arange(lmax, device=dev)[:, None]  # (L, 1)
     kidx = torch.arange(lmax, dtype=dtype, device=dev)[:, None]
-    neg_inv_sigma, cut2 = -1.0 / st.sigma, radius * radius
+    neg_inv_sigma, cut2 = -1.0 / call.sigma, radius * radius
     s = 0
     for length, r0, nr, padded in blocks:
-        e_ = s + length * nr
-
-        def view(buf, a=s, b=e_, shape=(length, nr)):
-            return buf[a:b].view(shape)  # the block's slice of a P-sized buffer
-
         r = rt[:, r0 : r0 + nr]  # (C, nr), rows broadcast over the block
-        px = r[0] + kf[:length]  # (L, nr)
-        bary = [None, None, None]
-        for k in range(3):
-            vx, ex, ey, apy, a_, b_, c_, d_ = r[1 + 8 * k : 9 + 8 * k]
-            apx = px - vx
-            tk = torch.addcmul(b_, apx, a_).clamp_(0.0, 1.0)
-            rxk = torch.addcmul(apx, tk, ex, value=-1.0)
-            ryk = torch.addcmul(apy, tk, ey, value=-1.0)
-            d2k = (rxk * rxk).addcmul_(ryk, ryk)
-            bary[(k + 2) % 3] = torch.addcmul(c_, apx, d_, value=-1.0)
-            if k == 0:
-                d2, t, rx, ry = d2k, tk, rxk, ryk
-                edge = torch.zeros_like(px)
-            else:
-                # Float masks and lerp: much faster than boolean ``where`` on CPU.
-                closer = torch.lt(d2k, d2, out=torch.empty_like(px))
-                d2 = torch.minimum(d2, d2k)
-                t = torch.lerp(t, tk, closer)
-                rx = torch.lerp(rx, rxk, closer)
-                ry = torch.lerp(ry, ryk, closer)
-                edge.addcmul_(closer, k - edge)
-        wmin = torch.minimum(torch.minimum(bary[0], bary[1]), bary[2])
-        ins = torch.gt(wmin, 0.0, out=torch.empty_like(px))  # strictly inside
-        far = torch.ge(d2, cut2, out=torch.empty_like(px))
-        keep = 1.0 - far + far * ins  # 0 for outside pairs beyond the cut-off
-        if padded:  # slots past the end of shorter runs
-            keep.mul_(torch.lt(kidx[:length], r[-1], out=torch.empty_like(px)))
-        ex_ = torch.exp(d2 * neg_inv_sigma)
-        one_pe = ex_ + 1.0
-        torch.mul(
-            (torch.log(one_pe).addcmul_(ins, d2, value=-neg_inv_sigma)).neg_(),
-            keep,
-            out=view(st.logq),
-        )
-        torch.mul(ins - ex_ / one_pe, keep, out=view(st.sD))
+        ce = _closest_edge(r, r[0] + kf[:length])  # pixel x: (L, nr)
+        pad_idx = kidx[:length] if padded else None
+        keep = _store_coverage(cov, s, ce, r, pad_idx, neg_inv_sigma, cut2)
         k_pix = (
             torch.minimum(kl[:length], nc[r0 : r0 + nr] - 1) if padded else kl[:length]
         )
-        torch.add(pix0[r0 : r0 + nr], k_pix, out=view(st.pix))
-        torch.add(face3[r0 : r0 + nr], edge.long(), out=view(st.kedge))
-        view(st.t).copy_(t)
-        view(st.rx).copy_(rx)
-        view(st.ry).copy_(ry)
-        if st.has_color:
-            view(st.face).copy_(face[r0 : r0 + nr].expand(length, nr))
-            c0, c1, c2 = (b.clamp(0.0, 1.0) for b in bary)
-            den = (c0 + c1).add_(c2).clamp_min_(1e-12)
-            z = (c0 * r[25]).addcmul_(c1, r[26]).addcmul_(c2, r[27]).div_(den)
-            zbar = z.mul_(zscale).add_(zshift)
-            valid = keep * r[-2] * torch.ge(zbar, 0.0, out=torch.empty_like(px))
-            valid.mul_(torch.le(zbar, 1.0, out=torch.empty_like(px)))
-            # Invalid pairs get zbar = -1e30: never the max, never selected.
-            torch.add(zbar, valid - 1.0, alpha=1e30, out=view(st.zbar))
-            for k in range(3):
-                view(st.w[k]).copy_(bary[k])
-        s = e_
+        torch.add(pix0[r0 : r0 + nr], k_pix, out=_block(pix, s, length, nr))
+        torch.add(face3[r0 : r0 + nr], ce.edge.long(), out=_block(kedge, s, length, nr))
+        if depth is not None:
+            _store_depths(depth, s, face[r0 : r0 + nr], ce, keep, r, call)
+        s += length * nr
+    return cov, depth
 
 
 def _clipped_bary(raw: torch.Tensor) -> torch.Tensor:
@@ -421,33 +513,248 @@ def _clipped_bary(raw: torch.Tensor) -> torch.Tensor:
     return c / c.sum(0).clamp_min(1e-12)
 
 
-def _color_pairs(st, background, dtype):
-    """Select the (pixel, face) pairs that carry colour weight; Q-sized state."""
-    dev = st.pix.device
-    m = torch.full((st.npix,), st.eps, dtype=dtype, device=dev)
-    m.scatter_reduce_(0, st.pix, st.zbar, "amax")  # SoftRas max, background included
-    st.m = m
+def _select_color_pairs(
+    cov: _CoverageTerms, depth: _DepthCandidates, call: _Call, background
+) -> _ColorPairs:
+    """Select the (pixel, face) pairs that carry colour weight."""
+    dev, dtype = cov.pix.device, cov.sD.dtype
+    m = torch.full((call.npix,), call.eps, dtype=dtype, device=dev)
+    # The SoftRas maximum, background included.
+    m.scatter_reduce_(0, cov.pix, depth.zbar, "amax")
     parts = {k: [] for k in ("q", "pix", "face", "sD", "omD", "E", "w")}
-    for a, b in _chunks(st.pix.shape[0], dev):
-        pix = st.pix[a:b]
-        lz = (st.zbar[a:b] - m.index_select(0, pix)).mul_(1.0 / st.gamma)
+    for a, b in _chunks(cov.pix.shape[0], dev):
+        pix = cov.pix[a:b]
+        lz = (depth.zbar[a:b] - m.index_select(0, pix)).mul_(1.0 / call.gamma)
         sel = torch.gt(lz, -_SOFTMAX_CUTOFF, out=torch.empty_like(lz))  # invalid: -1e30
         idx = torch.nonzero(sel).squeeze(1)
         parts["q"].append(idx + a)
         parts["pix"].append(pix.index_select(0, idx))
-        parts["face"].append(st.face[a:b].index_select(0, idx))
-        parts["sD"].append(st.sD[a:b].index_select(0, idx))
-        parts["omD"].append(torch.exp(st.logq[a:b].index_select(0, idx)))  # 1 - D
+        parts["face"].append(depth.face[a:b].index_select(0, idx))
+        parts["sD"].append(cov.sD[a:b].index_select(0, idx))
+        parts["omD"].append(torch.exp(cov.logq[a:b].index_select(0, idx)))  # 1 - D
         parts["E"].append(torch.exp(lz.index_select(0, idx)))
-        parts["w"].append(st.w[:, a:b].index_select(1, idx))
+        parts["w"].append(depth.raw_bary[:, a:b].index_select(1, idx))
     cat = {k: torch.cat(v, dim=-1) for k, v in parts.items()}
-    st.q, st.pix_q, st.face_q = cat["q"], cat["pix"], cat["face"]
-    hw = st.height * st.width
+    hw = call.height * call.width
+    pix_q = cat["pix"]
     # Flat index of channel 0 of the pixel in an (N, 3, H, W) image.
-    st.pixn_q = st.pix_q + torch.div(st.pix_q, hw, rounding_mode="floor") * (2 * hw)
-    st.sD_q, st.omD_q, st.E_q, st.raw_bary_q = cat["sD"], cat["omD"], cat["E"], cat["w"]
-    st.background = torch.as_tensor(background, dtype=dtype, device=dev)
-    del st.zbar, st.w, st.face
+    pixn_q = pix_q + torch.div(pix_q, hw, rounding_mode="floor") * (2 * hw)
+    return _ColorPairs(
+        cat["q"],
+        pix_q,
+        pixn_q,
+        cat["face"],
+        cat["sD"],
+        cat["omD"],
+        cat["E"],
+        cat["w"],
+        zmax=m,
+        background=torch.as_tensor(background, dtype=dtype, device=dev),
+    )
+
+
+def _forward_pairs(
+    face_verts: torch.Tensor, call: _Call, dist_eps: float, background, with_color
+) -> _ForwardPairs:
+    """Enumerate the pairs and compute their terms (no autograd).
+
+    Args:
+        face_verts: (M, 3, 3) float, detached batched faces.
+        call: the call's sizes and settings.
+        dist_eps: coverage cut-off.
+        background: background colour.
+        with_color: also select the colour pairs.
+    """
+    radius = cutoff_radius(call.sigma, dist_eps)
+    sp = scanline_spans(face_verts[..., :2], call.height, call.width, radius)
+    table = face_table(face_verts, with_z=with_color)  # (C, M)
+    coverage, depth = _pairs_forward(sp, table, call, radius, with_color)
+    del sp
+    color = None
+    if with_color:
+        color = _select_color_pairs(coverage, depth, call, background)
+    return _ForwardPairs(call, table, coverage, color)
+
+
+def _blend_colors(call: _Call, col: _ColorPairs, colors: torch.Tensor):
+    """SoftRas colour softmax over the colour pairs.
+
+    Returns:
+        rgb (N, 3, H, W), the normaliser Z (N H W,) and the weights e (Q,).
+    """
+    n, hw = call.batch, call.height * call.width
+    e = col.sD.abs().mul_(col.E)  # (Q,) softmax weights D E
+    bg = torch.exp((call.eps - col.zmax) / call.gamma)  # (npix,) background weight
+    Z = bg.scatter_add(0, col.pix, e)
+    num = bg.view(n, 1, hw) * col.background.view(1, 3, 1)  # (N, 3, HW)
+    flat = num.view(-1)
+    for c in range(3):  # channel c of pixel p is at pixn + c HW
+        flat[c * hw :].scatter_add_(0, col.pixn, e * colors[c])
+    rgb = num.div_(Z.view(n, 1, hw))
+    return rgb.view(n, 3, call.height, call.width), Z, e
+
+
+class _SoftAggregate(torch.autograd.Function):
+    """(face verts, colours of the colour pairs) -> (alpha, rgb), analytic backward.
+
+    The per-pair quantities are computed without autograd by ``soft_rasterize``
+    and handed over as a :class:`_ForwardPairs`; the tensor inputs are there for
+    autograd only. ``colors`` is (3, Q); ``rgb`` comes out as (N, 3, H, W).
+    """
+
+    @staticmethod
+    def forward(ctx, face_verts, colors, pairs):
+        cov, col = pairs.coverage, pairs.color
+        S = _scatter(pairs.call.npix, cov.pix, cov.logq)  # sum of log(1 - D) per pixel
+        alpha = -torch.expm1(S)
+        ctx.pairs = pairs
+        ctx.set_materialize_grads(False)  # an unused output skips its backward
+        if col is None:
+            rgb = alpha.new_zeros(0)
+            ctx.mark_non_differentiable(rgb)
+            ctx.blend = _Blend(S, None, None, colors)
+            return alpha, rgb
+        rgb, Z, e = _blend_colors(pairs.call, col, colors)
+        ctx.save_for_backward(rgb)  # version check: backward needs it unmodified
+        ctx.blend = _Blend(S, Z, e, colors)
+        return alpha, rgb
+
+    @staticmethod
+    @torch.autograd.function.once_differentiable
+    def backward(ctx, g_alpha, g_rgb):
+        pairs, blend = ctx.pairs, ctx.blend
+        cov, col = pairs.coverage, pairs.color
+        rgb_flat = ctx.saved_tensors[0].reshape(-1) if col is not None else None
+        M = pairs.call.num_batched_faces
+        dev, dtype = cov.sD.device, cov.sD.dtype
+        g_face = torch.zeros(9, M, dtype=dtype, device=dev)  # [3 i + c, m]
+        g_color, g_d2_color = None, None
+        if col is not None and g_rgb is not None and col.q.numel() > 0:
+            g_flat = g_rgb.contiguous().view(-1)
+            g_color = torch.empty_like(blend.colors)
+            g_d2_color = torch.zeros(cov.pix.shape[0], dtype=dtype, device=dev)
+            for a, b in _chunks(col.q.shape[0], dev):
+                grads = (g_face, g_color, g_d2_color)
+                _color_backward(pairs, blend, rgb_flat, g_flat, a, b, *grads)
+        # Accumulators per edge slot (face, k) of the distance gradient, as
+        # sum g (1 - t) r (x, y) and sum g t r (x, y); see _edge_grad.
+        acc = torch.zeros(4, 3 * M, dtype=dtype, device=dev)
+        # alpha = 1 - exp(S), S = sum log(1 - D): dalpha/dd2 = exp(S) delta D / sigma.
+        if g_alpha is not None:
+            g_pix = g_alpha.reshape(-1) * torch.exp(blend.S) * (1.0 / pairs.call.sigma)
+        for a, b in _chunks(cov.pix.shape[0], dev):
+            if g_alpha is not None:
+                g_d2 = g_pix.index_select(0, cov.pix[a:b]).mul_(cov.sD[a:b])
+                if g_d2_color is not None:
+                    g_d2.add_(g_d2_color[a:b])
+            elif g_d2_color is not None:
+                g_d2 = g_d2_color[a:b]
+            else:
+                break
+            _edge_grad(acc, g_d2, cov.rx[a:b], cov.ry[a:b], cov.t[a:b], cov.kedge[a:b])
+        acc = acc.view(4, M, 3)
+        # Vertex k gets the (1 - t) part of edge k and the t part of edge k - 1.
+        g_face[0::3] += (acc[0] + acc[2].roll(1, dims=1)).T
+        g_face[1::3] += (acc[1] + acc[3].roll(1, dims=1)).T
+        return g_face.T.reshape(M, 3, 3), g_color, None
+
+
+def _edge_grad(acc, g_d2, rx, ry, t, kedge):
+    """Accumulate dL/dd2 into the edge-slot accumulators (envelope theorem).
+
+    Only the closest point on the closest edge moves d2: with r = p - q,
+    dd2/dv_k = -2 (1 - t) r and dd2/dv_{k+1} = -2 t r.
+    """
+    w = g_d2 * -2.0
+    gx, gy = w * rx, w.mul_(ry)
+    gxt, gyt = gx * t, gy * t
+    acc[0].scatter_add_(0, kedge, gx.sub_(gxt))
+    acc[1].scatter_add_(0, kedge, gy.sub_(gyt))
+    acc[2].scatter_add_(0, kedge, gxt)
+    acc[3].scatter_add_(0, kedge, gyt)
+
+
+def _color_backward(pairs, blend, rgb_flat, g_flat, a, b, g_face, g_color, g_d2_color):
+    """Gradient of the colour softmax for colour pairs a:b (in place).
+
+    Writes ``g_color[:, a:b]`` and the colour part of dL/dd2 of those pairs into
+    ``g_d2_color`` (indexed by pair), and adds the depth part into ``g_face``.
+    """
+    call, col = pairs.call, pairs.color
+    hw = call.height * call.width
+    pixn = col.pixn[a:b]
+    E, e = col.E[a:b], blend.e[a:b]
+    invZ = 1.0 / blend.Z.index_select(0, col.pix[a:b])
+    h = torch.zeros_like(e)  # dL/de = sum_c gI_c (c_c - I_c) / Z
+    gI = []
+    for c in range(3):
+        g_c = g_flat[c * hw :].index_select(0, pixn)
+        diff = blend.colors[c, a:b] - rgb_flat[c * hw :].index_select(0, pixn)
+        h.addcmul_(g_c, diff)
+        gI.append(g_c)
+    h.mul_(invZ)
+    ez = e * invZ
+    for c in range(3):
+        torch.mul(gI[c], ez, out=g_color[c, a:b])
+    # e = D E: de/dd2 = E delta D (1 - D) / sigma.
+    g_d2 = (h * E).mul_(col.sD[a:b]).mul_(col.omD[a:b]).mul_(1.0 / call.sigma)
+    g_d2_color.index_copy_(0, col.q[a:b], g_d2)  # q is unique
+    gz = (h * e).mul_(-1.0 / (call.gamma * (call.zfar - call.znear)))  # dL/dz
+    _depth_backward(gz, col, a, b, pairs.table, call, g_face)
+
+
+def _depth_backward(gz, col, a, b, table, call, g_face) -> None:
+    """Add dL/dz of colour pairs a:b into the corners of their faces (in place).
+
+    Args:
+        gz: (c,) float, dL/dz of each pair.
+        col: the colour pairs.
+        a: first pair.
+        b: end of the pairs.
+        table: (19, M) float, :func:`face_table` with depths.
+        call: the call's sizes.
+        g_face: (9, M) float, the face-corner gradient ``[3 i + c, m]``.
+    """
+    face, raw = col.face[a:b], col.raw_bary[:, a:b]  # (c,), (3, c)
+    # z = sum_i c_i z_i / s with c = clamp(w, 0, 1), s = sum c.
+    G = table.index_select(1, face)  # (19, c)
+    cl = raw.clamp(0.0, 1.0)
+    s = cl.sum(0).clamp_min_(1e-12)
+    bary = cl.div_(s)
+    zf = G[16:19]
+    z = (bary * zf).sum(0)
+    for i in range(3):
+        g_face[3 * i + 2].scatter_add_(0, face, bary[i] * gz)
+    # dz/dw_i = (z_i - z) / s where 0 < w_i < 1; w_i = N_i / (2A) with
+    # N_i = cross(v_{i+1} - p, v_{i+2} - p) and 2A = sum N_j.
+    inner = torch.gt(raw, 0.0, out=torch.empty_like(raw))
+    inner.mul_(torch.lt(raw, 1.0, out=torch.empty_like(raw)))
+    g_w = (zf - z).mul_(inner).mul_(gz / s)  # (3, c)
+    g_n = (g_w - (g_w * raw).sum(0)).mul_(G[15])
+    rem = col.pix[a:b] % (call.height * call.width)
+    px = (2 * (rem % call.width) + 1).to(raw.dtype) / call.width - 1.0
+    py = (2 * torch.div(rem, call.width, rounding_mode="floor") + 1).to(raw.dtype)
+    py = py / call.height - 1.0
+    qx, qy = G[0:3] - px, G[3:6] - py  # corners relative to p
+    for k in range(3):
+        prev, nxt = (k - 1) % 3, (k + 1) % 3
+        # dN_prev/dv_k = (qy_{k+1}, -qx_{k+1}); dN_next/dv_k = (-qy_{k-1}, qx_{k-1}).
+        gx = g_n[prev] * qy[nxt] - g_n[nxt] * qy[prev]
+        gy = g_n[nxt] * qx[prev] - g_n[prev] * qx[nxt]
+        g_face[3 * k].scatter_add_(0, face, gx)
+        g_face[3 * k + 1].scatter_add_(0, face, gy)
+
+
+def _check_settings(sigma, gamma, dist_eps, znear, zfar, dtype) -> None:
+    if not (sigma > 0 and gamma > 0 and 0 < dist_eps < 0.5 and zfar > znear):
+        raise ValueError(
+            "soft_rasterize: need sigma > 0, gamma > 0, 0 < dist_eps < 0.5, "
+            "zfar > znear"
+        )
+    if dtype not in (torch.float32, torch.float64):
+        raise ValueError(
+            f"soft_rasterize: verts must be float32 or float64, got {dtype}"
+        )
 
 
 def soft_rasterize(
@@ -495,55 +802,38 @@ def soft_rasterize(
         ValueError: on bad shapes or settings, or ``texture`` without
             ``sphere_verts``.
     """
-    texture = check_inputs("soft_rasterize", verts, faces, face_colors, texture, sphere_verts)
+    texture = check_inputs(
+        "soft_rasterize", verts, faces, face_colors, texture, sphere_verts
+    )
+    _check_settings(sigma, gamma, dist_eps, znear, zfar, verts.dtype)
     n, nf = verts.shape[0], faces.shape[0]
-    if not (sigma > 0 and gamma > 0 and 0 < dist_eps < 0.5 and zfar > znear):
-        raise ValueError(
-            "soft_rasterize: need sigma > 0, gamma > 0, 0 < dist_eps < 0.5, "
-            "zfar > znear"
-        )
-    if verts.dtype not in (torch.float32, torch.float64):
-        raise ValueError(
-            f"soft_rasterize: verts must be float32 or float64, got {verts.dtype}"
-        )
     height, width = image_hw(image_size)
-    has_color = face_colors is not None or texture is not None
+    with_color = face_colors is not None or texture is not None
     device, dtype = verts.device, verts.dtype
     faces = faces.to(device).long()
 
     face_verts = verts[:, faces].reshape(n * nf, 3, 3)  # (M, 3, 3), m = n F + f
-    st = _State()
-    st.sigma, st.gamma, st.eps, st.znear, st.zfar = sigma, gamma, eps, znear, zfar
-    st.has_color, st.num_faces, st.npix = has_color, n * nf, n * height * width
-    st.height, st.width = height, width
+    call = _Call(n, height, width, nf, sigma, gamma, eps, znear, zfar)
     with torch.no_grad():
-        fv = face_verts.detach()
-        radius = cutoff_radius(sigma, dist_eps)
-        sp = scanline_spans(fv[..., :2], height, width, radius)
-        st.table = face_table(fv, with_z=has_color)  # (C, M)
-        _pairs_forward(st, sp, st.table, nf, height, width, radius, dtype)
-        del sp
-        if has_color:
-            _color_pairs(st, background, dtype)
-    if has_color:
-        if face_colors is not None:
-            per_face = face_colors.reshape(n * nf, 3).T  # (3, M)
-            colors = per_face.index_select(1, st.face_q)  # (3, Q)
-        else:
-            colors = face_sphere_uv_planes(
-                texture,
-                sphere_verts.to(device=device, dtype=dtype)[faces],
-                st.face_q,
-                nf,
-                _clipped_bary(st.raw_bary_q),
-            )
-    else:
+        pairs = _forward_pairs(
+            face_verts.detach(), call, dist_eps, background, with_color
+        )
+    if pairs.color is None:
         colors = face_verts.new_zeros(3, 0)
-    alpha, rgb = _SoftAggregate.apply(face_verts, colors, st)
+    elif face_colors is not None:
+        per_face = face_colors.reshape(n * nf, 3).T  # (3, M)
+        colors = per_face.index_select(1, pairs.color.face)  # (3, Q)
+    else:
+        colors = face_sphere_uv_planes(
+            texture,
+            sphere_verts.to(device=device, dtype=dtype)[faces],
+            pairs.color.face,
+            nf,
+            _clipped_bary(pairs.color.raw_bary),
+        )
+    alpha, rgb = _SoftAggregate.apply(face_verts, colors, pairs)
     alpha = alpha.reshape(n, 1, height, width)
-    if not has_color:
-        rgb = None
-    return RasterOutput(rgb, alpha)
+    return RasterOutput(rgb if with_color else None, alpha)
 
 
 class SoftRasterizer(nn.Module):

@@ -417,7 +417,8 @@ def test_backward_frees_its_state_without_the_cyclic_gc():
             out = soft_rasterize(v, faces, face_colors=colors, image_size=16, sigma=1e-3)
             (out.alpha.sum() + out.rgb.sum()).backward()
             del out, v, colors
-        alive = sum(type(o) is rasterize_mod._State for o in gc.get_objects())
+        kept = (rasterize_mod._ForwardPairs, rasterize_mod._Blend)
+        alive = sum(type(o) in kept for o in gc.get_objects())
     finally:
         gc.enable()
     assert alive == 0
