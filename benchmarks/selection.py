@@ -30,9 +30,8 @@ from pipeline.config import load_params
 from pipeline.data.loader import CropDataset
 from pipeline.data.preprocess import preprocess
 from pipeline.evaluate import forced_meanshape_ious
-from pipeline.losses import render_sigma
 from pipeline.metrics.classification import classification_accuracy
-from pipeline.render import SoftRasterizer
+from pipeline.render import SoftRasterizer, render_sigma
 from pipeline.train import fit
 
 

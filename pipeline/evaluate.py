@@ -24,7 +24,6 @@ from torch.utils.data import DataLoader
 
 from pipeline.config import EvalParams
 from pipeline.geometry import project, quaternion_from_euler
-from pipeline.losses import render_sigma
 from pipeline.metrics import (
     classification_accuracy,
     global_mean_alignment,
@@ -37,7 +36,7 @@ from pipeline.metrics import (
 )
 from pipeline.metrics.fid import FIDUnavailableError, InceptionFeatures, fid
 from pipeline.model import MCMR, weighted_meanshape
-from pipeline.render import SoftRasterizer, rasterize_exact
+from pipeline.render import SoftRasterizer, rasterize_exact, render_sigma
 
 ROTATIONS = 5  # turntable views in the figures
 

@@ -26,7 +26,7 @@ from torch import nn
 from pipeline.geometry.camera import flip_camera, project
 from pipeline.geometry.checks import check_shape
 from pipeline.geometry.laplacian import laplacian_smoothing_loss
-from pipeline.render.rasterize import SoftRasterizer
+from pipeline.render.rasterize import OFFICIAL_GAMMA, SoftRasterizer, render_sigma
 
 TERMS = (
     "mask",
@@ -39,11 +39,6 @@ TERMS = (
     "style",
     "percept",
 )
-
-# Official SoftRas settings at 256 px (sigma_val 1e-5, gamma_val 1e-4).
-OFFICIAL_SIGMA = 1e-5
-OFFICIAL_GAMMA = 1e-4
-OFFICIAL_SIZE = 256
 
 
 class NonFiniteLossError(FloatingPointError):
@@ -448,22 +443,6 @@ def mcmr_losses(
         terms["percept"] = perceptual_loss(lpips_net, rgb, image, mask)
     total = weighted_total(terms, weights)
     return LossOutput(total, terms, lpips_net is not None, rgb, alpha, mask, image)
-
-
-def render_sigma(image_size: int) -> float:
-    """SoftRas sigma giving the official 256 px blur (in pixels) at ``image_size``.
-
-    sigma is in squared NDC units and one pixel is 2 / size NDC, so keeping the
-    cut-off radius ``sqrt(sigma ln(1/eps - 1))`` at the same number of pixels
-    (about 1.2) scales sigma by ``(256 / size)^2``; at 256 px it is the official 1e-5.
-
-    Args:
-        image_size: H = W.
-
-    Returns:
-        sigma.
-    """
-    return OFFICIAL_SIGMA * (OFFICIAL_SIZE / image_size) ** 2
 
 
 class MCMRCriterion(nn.Module):

@@ -20,12 +20,12 @@ from pipeline.losses import (
     perceptual_loss,
     pose_loss,
     quat_norm_loss,
-    render_sigma,
     smoothness_loss,
     style_loss,
     weighted_total,
 )
 from pipeline.model.pose import CameraPrediction
+from pipeline.render import render_sigma
 
 from tests._train_worker import WEIGHTS
 

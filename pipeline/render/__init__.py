@@ -2,7 +2,12 @@
 
 from pipeline.render.exact import ExactRasterOutput, rasterize_exact
 from pipeline.render.pairs import cutoff_radius, face_pixel_pairs
-from pipeline.render.rasterize import RasterOutput, SoftRasterizer, soft_rasterize
+from pipeline.render.rasterize import (
+    RasterOutput,
+    SoftRasterizer,
+    render_sigma,
+    soft_rasterize,
+)
 from pipeline.render.texture import face_sphere_uv_colors, sample_texture
 
 __all__ = [
@@ -13,6 +18,7 @@ __all__ = [
     "face_pixel_pairs",
     "face_sphere_uv_colors",
     "rasterize_exact",
+    "render_sigma",
     "sample_texture",
     "soft_rasterize",
 ]

@@ -64,6 +64,11 @@ _SOFTMAX_CUTOFF = 40.0
 # Pairs per chunk on CPU (see _chunks).
 _CPU_CHUNK = 1 << 15
 
+# Official SoftRas settings at 256 px (sigma_val 1e-5, gamma_val 1e-4).
+OFFICIAL_SIGMA = 1e-5
+OFFICIAL_GAMMA = 1e-4
+OFFICIAL_SIZE = 256
+
 
 class RasterOutput(NamedTuple):
     """Rendered images.
@@ -834,6 +839,22 @@ def soft_rasterize(
     alpha, rgb = _SoftAggregate.apply(face_verts, colors, pairs)
     alpha = alpha.reshape(n, 1, height, width)
     return RasterOutput(rgb if with_color else None, alpha)
+
+
+def render_sigma(image_size: int) -> float:
+    """SoftRas sigma giving the official 256 px blur (in pixels) at ``image_size``.
+
+    sigma is in squared NDC units and one pixel is 2 / size NDC, so keeping the
+    cut-off radius ``sqrt(sigma ln(1/eps - 1))`` at the same number of pixels
+    (about 1.2) scales sigma by ``(256 / size)^2``; at 256 px it is the official 1e-5.
+
+    Args:
+        image_size: H = W.
+
+    Returns:
+        sigma.
+    """
+    return OFFICIAL_SIGMA * (OFFICIAL_SIZE / image_size) ** 2
 
 
 class SoftRasterizer(nn.Module):
