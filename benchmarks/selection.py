@@ -31,7 +31,7 @@ from pipeline.data.loader import CropDataset
 from pipeline.data.preprocess import preprocess
 from pipeline.evaluate import forced_meanshape_ious
 from pipeline.metrics.classification import classification_accuracy
-from pipeline.render import SoftRasterizer, render_sigma
+from pipeline.render import SoftRasterizer
 from pipeline.train import fit
 
 
@@ -69,7 +69,7 @@ def _test_report(model, ds, image_size: int) -> None:
     for c, name in enumerate(ds.classes):
         print(f"  mean weights of {name}: {[round(x, 3) for x in weights[cat == c].mean(0).tolist()]}")
     # Forced meanshapes: which one explains each mask best?
-    raster = SoftRasterizer(image_size, sigma=render_sigma(image_size))
+    raster = SoftRasterizer.for_image_size(image_size)
     ious = forced_meanshape_ious(model, img, cam, mask, raster)  # (M, S)
     oracle = classification_accuracy(ious.argmax(1), cat, s, k)
     print(f"forced-meanshape (oracle) accuracy: {oracle.majority_accuracy:.4f}")

@@ -36,7 +36,7 @@ from pipeline.metrics import (
 )
 from pipeline.metrics.fid import FIDUnavailableError, InceptionFeatures, fid
 from pipeline.model import MCMR, weighted_meanshape
-from pipeline.render import SoftRasterizer, rasterize_exact, render_sigma
+from pipeline.render import SoftRasterizer, rasterize_exact
 
 ROTATIONS = 5  # turntable views in the figures
 
@@ -259,7 +259,7 @@ def evaluate(
     device = torch.device(device)
     model = model.to(device).eval()
     size = test_ds.image_size
-    raster = SoftRasterizer(size, sigma=render_sigma(size))
+    raster = SoftRasterizer.for_image_size(size)
     faces, sphere = model.faces, model.sphere_verts
     manifest = test_ds.manifest
     shapes = load_shapes(collection_dir, manifest["shape_id"].iloc[test_ds.rows].tolist())

@@ -453,7 +453,8 @@ class MCMRCriterion(nn.Module):
         weights: ``LossWeights`` (or mapping).
         vgg_weights: local torchvision VGG16 state dict for LPIPS; None = term off.
         sigma: rasterizer sigma; default :func:`render_sigma` (official at 256 px).
-        gamma: rasterizer gamma (official 1e-4).
+        gamma: rasterizer gamma (official 1e-4). With both defaults the renderer is
+            ``SoftRasterizer.for_image_size(image_size)``, the one evaluation uses.
     """
 
     def __init__(

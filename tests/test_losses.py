@@ -25,7 +25,7 @@ from pipeline.losses import (
     weighted_total,
 )
 from pipeline.model.pose import CameraPrediction
-from pipeline.render import render_sigma
+from pipeline.render import SoftRasterizer, render_sigma
 
 from tests._train_worker import WEIGHTS
 
@@ -184,6 +184,11 @@ def test_criterion_terms_and_percept_off():
         == pytest.approx(render_sigma(32))
         == pytest.approx(1e-5 * 64)
     )
+    # Training renders as evaluation does (SoftRasterizer.for_image_size).
+    evaluation = SoftRasterizer.for_image_size(32)
+    keys = ("image_size", "sigma", "gamma", "dist_eps", "background", "znear", "zfar")
+    for k in (*keys, "eps"):
+        assert getattr(crit.rasterizer, k) == getattr(evaluation, k), k
     out = crit(_pred(verts, 2), faces, sphere, image, mask, cam)
     assert set(out.terms) == {
         "mask",

@@ -888,6 +888,19 @@ class SoftRasterizer(nn.Module):
         self.background = tuple(float(c) for c in background)
         self.znear, self.zfar, self.eps = znear, zfar, eps
 
+    @classmethod
+    def for_image_size(cls, image_size: int) -> SoftRasterizer:
+        """The MCMR renderer at ``image_size`` px: the official SoftRas settings.
+
+        sigma comes from :func:`render_sigma` (the official 256 px blur, in
+        pixels), gamma is the official 1e-4. Training renders with these
+        (``MCMRCriterion``'s defaults), and so do evaluation and the benchmarks.
+
+        Args:
+            image_size: H = W.
+        """
+        return cls(image_size, sigma=render_sigma(image_size), gamma=OFFICIAL_GAMMA)
+
     def forward(
         self,
         verts: torch.Tensor,

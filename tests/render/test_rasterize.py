@@ -13,6 +13,7 @@ from pipeline.render import (
     cutoff_radius,
     face_pixel_pairs,
     rasterize_exact,
+    render_sigma,
     soft_rasterize,
 )
 from tests.render._naive import soft_rasterize_naive
@@ -292,6 +293,23 @@ def test_module_matches_function():
     torch.testing.assert_close(a.rgb, b.rgb)
     torch.testing.assert_close(a.alpha, b.alpha)
     assert a.rgb.shape == (1, 3, 16, 16) and a.alpha.shape == (1, 1, 16, 16)
+
+
+def test_render_sigma_keeps_the_official_blur_in_pixels():
+    assert render_sigma(256) == 1e-5  # the official sigma_val at the official size
+    assert render_sigma(64) == pytest.approx(16e-5)
+    # The cut-off radius in pixels (one pixel is 2 / size NDC) is the same at any size.
+    px = [cutoff_radius(render_sigma(s), 1e-4) * s / 2 for s in (32, 64, 256)]
+    assert px == pytest.approx([px[2]] * 3) and 1.1 < px[2] < 1.3
+    r = SoftRasterizer.for_image_size(64)
+    assert (r.image_size, r.sigma, r.gamma) == (64, render_sigma(64), 1e-4)
+    assert (r.dist_eps, r.background, r.znear, r.zfar, r.eps) == (
+        1e-4,
+        (0.0, 0.0, 0.0),
+        -10.0,
+        10.0,
+        1e-3,
+    )
 
 
 def test_empty_and_offscreen():
