@@ -18,7 +18,7 @@ import torch
 from PIL import Image, ImageDraw
 
 from pipeline.atomic import atomic_file
-from pipeline.evaluate import render_turntable
+from pipeline.render import render_turntable
 
 BORDER = 2
 

@@ -57,9 +57,9 @@ import torch
 from PIL import Image, ImageOps, UnidentifiedImageError
 
 from pipeline.atomic import atomic_dir
-from pipeline.evaluate import render_turntable
 from pipeline.geometry import hamilton_product, quaternion_to_euler
 from pipeline.model import MCMR
+from pipeline.render import render_turntable
 
 IMAGE_SUFFIXES = {
     ".png",

@@ -11,9 +11,8 @@ from pipeline.data.loader import CropDataset
 from pipeline.data.masks import import_masks
 from pipeline.data.preprocess import preprocess
 from pipeline.data.synth import generate
-from pipeline.evaluate import evaluate, forced_meanshape_shapes, measure_performance, render_turntable
+from pipeline.evaluate import evaluate, forced_meanshape_shapes, measure_performance
 from pipeline.figures import meanshape_figure, qualitative_figure, weights_figure
-from pipeline.geometry import icosphere
 from pipeline.model import MCMR
 
 
@@ -63,11 +62,7 @@ def test_figures_are_pngs(test_split, tmp_path):
         assert im.width > 100 and len(np.unique(np.asarray(im.convert("L")))) > 5, name
 
 
-def test_turntable_and_performance():
-    v, f = icosphere(2)
-    out = render_turntable(0.3 * v[None], f, 32)
-    assert out.shape == (1, 5, 3, 32, 32)
-    assert (out < 0.99).any() and (out[..., 0, 0] == 1).all()  # object in the middle, white corners
+def test_performance():
     perf = measure_performance(MCMR(num_meanshapes=1, image_size=64), torch.device("cpu"), 1, image_size=64)
     assert abs(perf["params_m"] - perf["params_m_without_unused_fc"] - 0.513) < 1e-3
     assert perf["latency_ms_mean"] > 0 and "CPU" in perf["device"]

@@ -9,6 +9,7 @@ from pipeline.render.rasterize import (
     soft_rasterize,
 )
 from pipeline.render.texture import face_sphere_uv_colors, sample_texture
+from pipeline.render.turntable import render_turntable
 
 __all__ = [
     "ExactRasterOutput",
@@ -19,6 +20,7 @@ __all__ = [
     "face_sphere_uv_colors",
     "rasterize_exact",
     "render_sigma",
+    "render_turntable",
     "sample_texture",
     "soft_rasterize",
 ]
