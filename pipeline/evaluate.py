@@ -34,7 +34,7 @@ from pipeline.metrics import (
     ssim,
 )
 from pipeline.metrics.fid import FIDUnavailableError, InceptionFeatures, fid
-from pipeline.model import MCMR, weighted_meanshape
+from pipeline.model import MCMR
 from pipeline.render import SoftRasterizer, render_turntable
 
 @dataclass
@@ -65,38 +65,11 @@ def load_shapes(collection_dir: Path, shape_ids) -> dict[str, tuple[torch.Tensor
     return out
 
 
-def forced_meanshape_shapes(model: MCMR, image: torch.Tensor) -> torch.Tensor:
-    """The predicted shape with each meanshape forced in turn.
-
-    For meanshape i the selection weights are replaced by the one-hot e_i, in the
-    weighted meanshape and in the deformation network's input alike:
-    ``V_i + dV(f_shape, e_i, V_i)``. Rendering these shows which meanshape explains
-    an image's mask best, the choice the mask loss alone would make.
-
-    Args:
-        model: the network (its train/eval mode is used as it is).
-        image: (N, 3, H, W) float in [0, 1].
-
-    Returns:
-        (N, S, V, 3) float, S = the number of meanshapes.
-    """
-    x = (image - model.pixel_mean) / model.pixel_std
-    f_shape = model.encoder(x).f_shape
-    n, s = f_shape.shape[0], model.num_meanshapes
-    eye = torch.eye(s, dtype=f_shape.dtype, device=f_shape.device)
-    out = []
-    for i in range(s):
-        w = eye[i].expand(n, s)
-        mean = weighted_meanshape(w, model.meanshapes)
-        out.append(mean + model.deform(torch.cat([f_shape, w], dim=-1), mean))
-    return torch.stack(out, dim=1)
-
-
 def forced_meanshape_ious(
     model: MCMR, image: torch.Tensor, cam: torch.Tensor, mask: torch.Tensor,
     raster: SoftRasterizer, threshold: float = 0.5,
 ) -> torch.Tensor:
-    """Mask IoU of each forced meanshape's shape (:func:`forced_meanshape_shapes`)
+    """Mask IoU of each forced meanshape's shape (:meth:`MCMR.forced_meanshape_shapes`)
     rendered with the ground-truth camera.
 
     Args:
@@ -110,7 +83,7 @@ def forced_meanshape_ious(
     Returns:
         (N, S) float; its argmax over S is each image's best-fitting meanshape.
     """
-    forced = forced_meanshape_shapes(model, image)  # (N, S, V, 3)
+    forced = model.forced_meanshape_shapes(image)  # (N, S, V, 3)
     return torch.stack([
         mask_iou(raster(project(forced[:, i], cam[:, :1], cam[:, 1:3], cam[:, 3:]), model.faces).alpha,
                  mask, threshold)

@@ -11,7 +11,7 @@ from pipeline.data.loader import CropDataset
 from pipeline.data.masks import import_masks
 from pipeline.data.preprocess import preprocess
 from pipeline.data.synth import generate
-from pipeline.evaluate import evaluate, forced_meanshape_shapes, measure_performance
+from pipeline.evaluate import evaluate, measure_performance
 from pipeline.figures import meanshape_figure, qualitative_figure, weights_figure
 from pipeline.model import MCMR
 
@@ -66,25 +66,6 @@ def test_performance():
     perf = measure_performance(MCMR(num_meanshapes=1, image_size=64), torch.device("cpu"), 1, image_size=64)
     assert abs(perf["params_m"] - perf["params_m_without_unused_fc"] - 0.513) < 1e-3
     assert perf["latency_ms_mean"] > 0 and "CPU" in perf["device"]
-
-
-def test_forced_meanshape_shapes_match_a_one_hot_selection():
-    torch.manual_seed(0)
-    model = MCMR(num_meanshapes=3, image_size=64, texture_nf=4, deform_hidden=32).eval()
-    with torch.no_grad():
-        model.meanshapes.add_(0.05 * torch.randn_like(model.meanshapes))  # make them differ
-    image = torch.rand(2, 3, 64, 64)
-    with torch.no_grad():
-        forced = forced_meanshape_shapes(model, image)
-        assert forced.shape == (2, 3, 162, 3)
-        last = model.selector.net[-1]
-        for i in range(3):
-            last.weight.zero_()
-            last.bias.copy_(torch.tensor([0.0, 0.0, 0.0]).index_fill_(0, torch.tensor(i), 60.0))
-            out = model(image)
-            assert out.weights[:, i].min() >= 1 - 1e-6
-            torch.testing.assert_close(forced[:, i], out.verts, atol=1e-6, rtol=0)
-        assert (forced[:, 0] - forced[:, 1]).abs().max() > 1e-3  # really different shapes
 
 
 def test_evaluate_reports_the_best_mask_fit(test_split):

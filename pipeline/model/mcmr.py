@@ -18,7 +18,7 @@ from pipeline.geometry.checks import check_shape
 from pipeline.geometry.icosphere import icosphere
 from pipeline.geometry.subdivide import subdivide
 from pipeline.model.deform import DeformNet
-from pipeline.model.encoder import Encoder
+from pipeline.model.encoder import Encoder, EncoderOutput
 from pipeline.model.pose import CameraPrediction, PoseNet
 from pipeline.model.shape_select import ShapeSelector, weighted_meanshape
 from pipeline.model.texture import TextureDecoder
@@ -165,17 +165,52 @@ class MCMR(nn.Module):
         Returns:
             :class:`MCMROutput`.
         """
-        size = self.config.image_size
-        check_shape(image, f"N 3 {size} {size}", "image")
-        x = (image - self.pixel_mean) / self.pixel_std
-        f_tex, f_shape = self.encoder(x)
+        f_tex, f_shape = self._features(image)
         weights = self.selector(f_shape)  # (N, S)
-        meanshape = weighted_meanshape(weights, self.meanshapes)  # (N, V, 3)
-        latent = torch.cat([f_shape, weights], dim=-1)  # (N, D + S), latent first
-        delta = self.deform(latent, meanshape)
+        meanshape, delta = self._shape(f_shape, weights)
         cam = self.pose(f_shape)
         texture = self.texture(f_tex)
         return MCMROutput(weights, meanshape, delta, meanshape + delta, cam, texture)
+
+    def forced_meanshape_shapes(self, image: torch.Tensor) -> torch.Tensor:
+        """The predicted shape with each meanshape forced in turn.
+
+        For meanshape i the selection weights are replaced by the one-hot e_i, in
+        the weighted meanshape and in the deformation network's input alike:
+        ``V_i + dV(f_shape, e_i, V_i)``, the shape :meth:`forward` predicts when the
+        selector picks meanshape i outright. Rendering these shows which meanshape
+        explains an image's mask best, the choice the mask loss alone would make.
+
+        Args:
+            image: (N, 3, H, W) float in [0, 1]. The train/eval mode is used as
+                it is (dropout in the deformation network in train mode).
+
+        Returns:
+            (N, S, V, 3) float, S = the number of meanshapes.
+        """
+        f_shape = self._features(image).f_shape
+        n, s = f_shape.shape[0], self.num_meanshapes
+        eye = torch.eye(s, dtype=f_shape.dtype, device=f_shape.device)
+        out = []
+        for i in range(s):
+            meanshape, delta = self._shape(f_shape, eye[i].expand(n, s))
+            out.append(meanshape + delta)
+        return torch.stack(out, dim=1)
+
+    def _features(self, image: torch.Tensor) -> EncoderOutput:
+        """Encoder features ``(f_tex, f_shape)`` of an (N, 3, H, W) image in [0, 1]."""
+        size = self.config.image_size
+        check_shape(image, f"N 3 {size} {size}", "image")
+        x = (image - self.pixel_mean) / self.pixel_std
+        return self.encoder(x)
+
+    def _shape(
+        self, f_shape: torch.Tensor, weights: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Weighted meanshape (N, V, 3) and deformation (N, V, 3) for weights (N, S)."""
+        meanshape = weighted_meanshape(weights, self.meanshapes)  # (N, V, 3)
+        latent = torch.cat([f_shape, weights], dim=-1)  # (N, D + S), latent first
+        return meanshape, self.deform(latent, meanshape)
 
     @torch.no_grad()
     def subdivide_(self) -> torch.Tensor:

@@ -131,3 +131,24 @@ def test_gradients_reach_every_parameter_group():
             assert torch.isfinite(p.grad).all(), name
         assert sum(float(p.grad.abs().sum()) for p in params) > 0, name
     assert model.encoder.resnet.fc.weight.grad is None  # unused, as official
+
+
+def test_forced_meanshape_shapes_match_a_one_hot_selection():
+    torch.manual_seed(0)
+    model = MCMR(num_meanshapes=3, image_size=64, texture_nf=4, deform_hidden=32).eval()
+    with torch.no_grad():
+        # Make the meanshapes differ.
+        model.meanshapes.add_(0.05 * torch.randn_like(model.meanshapes))
+    image = torch.rand(2, 3, 64, 64)
+    with torch.no_grad():
+        forced = model.forced_meanshape_shapes(image)
+        assert forced.shape == (2, 3, 162, 3)
+        last = model.selector.net[-1]
+        for i in range(3):
+            last.weight.zero_()
+            last.bias.copy_(torch.zeros(3).index_fill_(0, torch.tensor(i), 60.0))
+            out = model(image)
+            assert out.weights[:, i].min() >= 1 - 1e-6
+            torch.testing.assert_close(forced[:, i], out.verts, atol=1e-6, rtol=0)
+        # Really different shapes.
+        assert (forced[:, 0] - forced[:, 1]).abs().max() > 1e-3
