@@ -13,9 +13,10 @@ from __future__ import annotations
 
 import resource
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable, Optional
+from typing import Any, NamedTuple
 
 import numpy as np
 import torch
@@ -28,14 +29,15 @@ from pipeline.metrics import (
     global_mean_alignment,
     l1,
     mask_iou,
-    mesh_iou3d,
     meanshape_usage,
+    mesh_iou3d,
     pose_errors,
     ssim,
 )
 from pipeline.metrics.fid import FIDUnavailableError, InceptionFeatures, fid
 from pipeline.model import MCMR
 from pipeline.render import SoftRasterizer, render_turntable
+
 
 @dataclass
 class EvalResult:
@@ -45,7 +47,9 @@ class EvalResult:
     figures: dict[str, np.ndarray]
 
 
-def load_shapes(collection_dir: Path, shape_ids) -> dict[str, tuple[torch.Tensor, torch.Tensor]]:
+def load_shapes(
+    collection_dir: Path, shape_ids
+) -> dict[str, tuple[torch.Tensor, torch.Tensor]]:
     """Ground-truth meshes of a source collection (``shapes/<id>.npz``).
 
     Args:
@@ -61,13 +65,20 @@ def load_shapes(collection_dir: Path, shape_ids) -> dict[str, tuple[torch.Tensor
         if not path.is_file():
             raise FileNotFoundError(f"{path}: ground-truth shape {sid!r} missing")
         with np.load(path) as z:
-            out[sid] = (torch.from_numpy(z["verts"]).float(), torch.from_numpy(z["faces"]).long())
+            out[sid] = (
+                torch.from_numpy(z["verts"]).float(),
+                torch.from_numpy(z["faces"]).long(),
+            )
     return out
 
 
 def forced_meanshape_ious(
-    model: MCMR, image: torch.Tensor, cam: torch.Tensor, mask: torch.Tensor,
-    raster: SoftRasterizer, threshold: float = 0.5,
+    model: MCMR,
+    image: torch.Tensor,
+    cam: torch.Tensor,
+    mask: torch.Tensor,
+    raster: SoftRasterizer,
+    threshold: float = 0.5,
 ) -> torch.Tensor:
     """Mask IoU of each forced meanshape's shape (:meth:`MCMR.forced_meanshape_shapes`)
     rendered with the ground-truth camera.
@@ -84,34 +95,22 @@ def forced_meanshape_ious(
         (N, S) float; its argmax over S is each image's best-fitting meanshape.
     """
     forced = model.forced_meanshape_shapes(image)  # (N, S, V, 3)
-    return torch.stack([
-        mask_iou(raster(project(forced[:, i], cam[:, :1], cam[:, 1:3], cam[:, 3:]), model.faces).alpha,
-                 mask, threshold)
-        for i in range(forced.shape[1])
-    ], dim=1)
+    s, t, q = cam[:, :1], cam[:, 1:3], cam[:, 3:]
+    ious = []
+    for i in range(forced.shape[1]):
+        alpha = raster(project(forced[:, i], s, t, q), model.faces).alpha
+        ious.append(mask_iou(alpha, mask, threshold))
+    return torch.stack(ious, dim=1)
 
 
 def _peak_rss_gb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024**2
 
 
-def measure_performance(model: MCMR, device: torch.device, repeats: int, image_size: int = 256) -> dict[str, Any]:
-    """Parameters, peak memory and batch-1 inference latency (paper's performance table).
-
-    The latency is of the network forward pass (encoder, heads, texture decoder) at
-    ``image_size`` px on ``device`` in eval mode, after 3 warm-up runs; an MCMR of the
-    same configuration at that input size is built for it (the weights do not change
-    the cost). Parameters are reported for that architecture, with and without the
-    unused ResNet fc (the official 20.10 M includes it).
-    """
-    cfg = model.config.to_dict()
-    cfg.update(image_size=image_size, imagenet_weights=None)
-    net = MCMR(**cfg).to(device).eval()
-    params = sum(p.numel() for p in net.parameters())
-    fc = sum(p.numel() for n, p in net.named_parameters() if n.startswith("encoder.resnet.fc."))
-    x = torch.rand(1, 3, image_size, image_size, device=device)
-    if device.type == "cuda":
-        torch.cuda.reset_peak_memory_stats(device)
+def _forward_times_ms(
+    net: MCMR, x: torch.Tensor, device: torch.device, repeats: int
+) -> list[float]:
+    """Wall time in ms of each of ``repeats`` forward passes, after 3 warm-up runs."""
     times = []
     with torch.inference_mode():
         for i in range(3 + repeats):
@@ -123,8 +122,43 @@ def measure_performance(model: MCMR, device: torch.device, repeats: int, image_s
                 torch.cuda.synchronize(device)
             if i >= 3:
                 times.append((time.perf_counter() - t0) * 1000)
-    mem = (torch.cuda.max_memory_allocated(device) / 1024**3) if device.type == "cuda" else _peak_rss_gb()
-    name = torch.cuda.get_device_name(device) if device.type == "cuda" else f"CPU ({torch.get_num_threads()} threads)"
+    return times
+
+
+def measure_performance(
+    model: MCMR, device: torch.device, repeats: int, image_size: int = 256
+) -> dict[str, Any]:
+    """Parameters, peak memory and batch-1 latency (the paper's performance table).
+
+    The latency is of the network forward pass (encoder, heads, texture decoder) at
+    ``image_size`` px on ``device`` in eval mode, after 3 warm-up runs; an MCMR of the
+    same configuration at that input size is built for it (the weights do not change
+    the cost). Parameters are reported for that architecture, with and without the
+    unused ResNet fc (the official 20.10 M includes it).
+    """
+    cfg = model.config.to_dict()
+    cfg.update(image_size=image_size, imagenet_weights=None)
+    net = MCMR(**cfg).to(device).eval()
+    params = sum(p.numel() for p in net.parameters())
+    fc = sum(
+        p.numel()
+        for n, p in net.named_parameters()
+        if n.startswith("encoder.resnet.fc.")
+    )
+    x = torch.rand(1, 3, image_size, image_size, device=device)
+    if device.type == "cuda":
+        torch.cuda.reset_peak_memory_stats(device)
+    times = _forward_times_ms(net, x, device, repeats)
+    mem = (
+        (torch.cuda.max_memory_allocated(device) / 1024**3)
+        if device.type == "cuda"
+        else _peak_rss_gb()
+    )
+    name = (
+        torch.cuda.get_device_name(device)
+        if device.type == "cuda"
+        else f"CPU ({torch.get_num_threads()} threads)"
+    )
     return {
         "params_m": params / 1e6,
         "params_m_without_unused_fc": (params - fc) / 1e6,
@@ -134,10 +168,300 @@ def measure_performance(model: MCMR, device: torch.device, repeats: int, image_s
         "latency_ms_std": float(np.std(times)),
         "device": name,
         "protocol": (
-            f"batch 1, {image_size} px, network forward only, mean +- std of {repeats} runs after 3 warm-up; "
-            + ("peak CUDA memory allocated" if device.type == "cuda" else "peak process RSS (whole evaluation)")
+            f"batch 1, {image_size} px, network forward only, mean +- std of "
+            f"{repeats} runs after 3 warm-up; "
+            + (
+                "peak CUDA memory allocated"
+                if device.type == "cuda"
+                else "peak process RSS (whole evaluation)"
+            )
         ),
     }
+
+
+class _Collected(NamedTuple):
+    """What evaluation keeps of the M test images, in loader order (on the CPU).
+
+    Attributes:
+        cat: (M,) long, class index in ``classes``.
+        rows: (M,) int numpy, the manifest row of each image.
+        weights: (M, S) float, shape-selection weights.
+        verts: (M, V, 3) float, predicted canonical shapes.
+        iou_pred: (M,) float, mask IoU of the render from the predicted camera.
+        iou_gt: (M,) float, mask IoU of the render from the ground-truth camera.
+        ssim: (M,) float, SSIM of the render against the GT-masked input.
+        l1: (M,) float, L1 of it.
+        fit: (M, S) float, :func:`forced_meanshape_ious`.
+        cams: s (M, 1), t (M, 2), q (M, 4) predicted, then the same ground truth.
+        real: GT-masked input batches (n, 3, H, W), for FID (empty without it).
+        fake: render batches (n, 3, H, W), for FID (empty without it).
+        qual: the first batches (inputs, outputs, renders) for the figures.
+    """
+
+    cat: torch.Tensor
+    rows: np.ndarray
+    weights: torch.Tensor
+    verts: torch.Tensor
+    iou_pred: torch.Tensor
+    iou_gt: torch.Tensor
+    ssim: torch.Tensor
+    l1: torch.Tensor
+    fit: torch.Tensor
+    cams: tuple[torch.Tensor, ...]
+    real: list[torch.Tensor]
+    fake: list[torch.Tensor]
+    qual: list[dict]
+
+
+_CAMS = ("s", "t", "q", "s_gt", "t_gt", "q_gt")
+
+
+def _batch_results(model: MCMR, raster: SoftRasterizer, image, mask, cam, threshold):
+    """Forward pass, renders and per-image values of one test batch.
+
+    Args:
+        model: the network (eval mode).
+        raster: the renderer at the crop size.
+        image: (n, 3, H, W) float in [0, 1].
+        mask: (n, 1, H, W) float ground-truth mask.
+        cam: (n, 7) float ground-truth camera.
+        threshold: mask binarisation threshold.
+
+    Returns:
+        The :class:`MCMROutput`, the render from the predicted camera, the
+        GT-masked input and name -> per-image values (n, ...) on the CPU.
+    """
+    faces, sphere = model.faces, model.sphere_verts
+    out = model(image)
+    s, t, q = out.cam.s, out.cam.t, out.cam.q
+    gt = (cam[:, :1], cam[:, 1:3], cam[:, 3:])
+    pred = raster(project(out.verts, s, t, q), faces, None, out.texture, sphere)
+    gtc = raster(project(out.verts, *gt), faces, None, out.texture, sphere)
+    target = image * mask
+    values = {
+        "iou_pred": mask_iou(pred.alpha, mask, threshold),
+        "iou_gt": mask_iou(gtc.alpha, mask, threshold),
+        "fit": forced_meanshape_ious(model, image, cam, mask, raster, threshold),
+        "ssim": ssim(pred.rgb.clamp(0, 1), target),
+        "l1": l1(pred.rgb.clamp(0, 1), target),
+        "weights": out.weights,
+        "verts": out.verts,
+        **dict(zip(_CAMS, (s, t, q, *gt))),
+    }
+    return out, pred, target, {k: v.cpu() for k, v in values.items()}
+
+
+@torch.no_grad()
+def _collect(model, loader, raster, params: EvalParams, device) -> _Collected:
+    """Run the model over the test split; keep what the metrics and figures need."""
+    keep: dict[str, list] = {"cat": [], "rows": []}
+    real, fake, qual = [], [], []
+    for batch in loader:
+        image = batch["image"].to(device)
+        mask = batch["mask"].to(device)
+        cam = batch["cam"].to(device)
+        out, pred, target, values = _batch_results(
+            model, raster, image, mask, cam, params.mask_threshold
+        )
+        for k, v in values.items():
+            keep.setdefault(k, []).append(v)
+        keep["cat"].append(batch["category"])
+        keep["rows"].append(batch["index"])
+        if params.inception_weights:
+            real.append(target.cpu())
+            fake.append(pred.rgb.clamp(0, 1).cpu())
+        if sum(x["image"].shape[0] for x in qual) < params.qualitative_count:
+            rgb_pred = pred.rgb.cpu()
+            qual.append(
+                {
+                    "image": image.cpu(),
+                    "mask": mask.cpu(),
+                    "out": out,
+                    "rgb_pred": rgb_pred,
+                }
+            )
+    cat = {k: torch.cat(v) for k, v in keep.items()}
+    return _Collected(
+        cat["cat"],
+        cat["rows"].numpy(),
+        cat["weights"],
+        cat["verts"],
+        cat["iou_pred"],
+        cat["iou_gt"],
+        cat["ssim"],
+        cat["l1"],
+        cat["fit"],
+        tuple(cat[k] for k in _CAMS),
+        real,
+        fake,
+        qual,
+    )
+
+
+def _image_metrics(col: _Collected, params: EvalParams, model: MCMR) -> dict[str, Any]:
+    """Test count, mask IoU, SSIM, L1 (means over images) and the mesh size."""
+    return {
+        "num_test": len(col.cat),
+        "mask_iou_pred_cam": float(col.iou_pred.mean()),
+        "mask_iou_gt_cam": float(col.iou_gt.mean()),
+        "mask_threshold": params.mask_threshold,
+        "ssim": float(col.ssim.mean()),
+        "l1": float(col.l1.mean()),
+        "level": int(model.level),
+        "num_verts": int(model.meanshapes.shape[1]),
+    }
+
+
+class _Iou3d(NamedTuple):
+    """3D IoU of the K test images that have a ground-truth shape.
+
+    Attributes:
+        has: (M,) bool numpy, which images have one.
+        surface: (K,) float, by the surface + hole-fill voxelisation.
+        solid: (K,) float, by solid occupancy.
+    """
+
+    has: np.ndarray
+    surface: torch.Tensor
+    solid: torch.Tensor
+
+
+def _iou3d(verts, faces, shape_ids, shapes, params: EvalParams) -> _Iou3d | None:
+    """3D IoU against each instance's ground-truth mesh; None if no image has one.
+
+    Args:
+        verts: (M, V, 3) float, predicted canonical shapes.
+        faces: (F, 3) long.
+        shape_ids: (M,) the ground-truth shape id of each image (or not a string).
+        shapes: id -> (verts, faces), from :func:`load_shapes`.
+        params: ``params.eval`` (grid resolution, global alignment).
+    """
+    has = np.array([isinstance(x, str) and x in shapes for x in shape_ids])
+    if not has.any():
+        return None
+    idx = np.flatnonzero(has)
+    gt = [shapes[shape_ids[i]] for i in idx]
+    pv = verts[idx]
+    align = None
+    if params.global_alignment:
+        align = global_mean_alignment(list(pv), [g[0] for g in gt])
+    kw = {"resolution": params.voxel_resolution, "alignment": align}
+    surface = mesh_iou3d(pv, faces, gt, method="surface_fill", **kw)
+    solid = mesh_iou3d(pv, faces, gt, method="solid", **kw)
+    return _Iou3d(has, surface, solid)
+
+
+def _iou3d_coverage(iou3d: _Iou3d | None, params: EvalParams) -> dict[str, Any]:
+    if iou3d is None:
+        return {"iou3d_reason": "no 3D ground truth in this dataset"}
+    return {
+        "num_test_with_3d": int(iou3d.has.sum()),
+        "global_alignment": params.global_alignment,
+    }
+
+
+def _per_class(
+    col: _Collected, classes: list[str], iou3d: _Iou3d | None
+) -> dict[str, dict[str, float]]:
+    """Per-class means, as the paper's per-class tables (absent classes left out)."""
+    per_class: dict[str, dict[str, float]] = {}
+    for k, name in enumerate(classes):
+        sel = (col.cat == k).numpy()
+        if not sel.any():
+            continue
+        d = {
+            "count": int(sel.sum()),
+            "mask_iou_pred_cam": float(col.iou_pred[sel].mean()),
+            "mask_iou_gt_cam": float(col.iou_gt[sel].mean()),
+            "ssim": float(col.ssim[sel].mean()),
+            "l1": float(col.l1[sel].mean()),
+        }
+        if iou3d is not None:
+            pos = np.flatnonzero(iou3d.has & sel)
+            where = np.searchsorted(np.flatnonzero(iou3d.has), pos)
+            if len(pos):
+                d["iou3d_surface"] = float(iou3d.surface[where].mean())
+                d["iou3d_solid"] = float(iou3d.solid[where].mean())
+        per_class[name] = d
+    return per_class
+
+
+def _iou3d_class_means(per_class: dict, resolution: int) -> dict[str, Any]:
+    """3D IoU: the mean over instances per class, then over classes."""
+    m = {}
+    for key in ("iou3d_surface", "iou3d_solid"):
+        m[key] = float(np.mean([d[key] for d in per_class.values() if key in d]))
+    m["iou3d_protocol"] = (
+        f"{resolution}^3 grid over [-0.5, 0.5]^3; mean over instances per class, "
+        "then over classes"
+    )
+    return m
+
+
+def _merged_two_wheelers(cat: torch.Tensor, classes: list[str]) -> torch.Tensor | None:
+    """Class indices with motorbike counted as bicycle (the paper's 4-class merge).
+
+    None unless both classes are evaluated.
+    """
+    if not ("bicycle" in classes and "motorbike" in classes):
+        return None
+    merged = cat.clone()
+    merged[cat == classes.index("motorbike")] = classes.index("bicycle")
+    return merged
+
+
+def _selection_metrics(col: _Collected, classes: list[str]) -> dict[str, Any]:
+    """Shape selection as a classifier, against the classes and the best mask fit."""
+    S, K = col.weights.shape[1], len(classes)
+    argmax = col.weights.argmax(1)
+    cls = classification_accuracy(argmax, col.cat, S, K)
+    m = {
+        "cls_acc_majority": cls.majority_accuracy,
+        "cls_acc_hungarian": cls.hungarian_accuracy,
+        "cls_confusion": cls.confusion.tolist(),
+    }
+    # The same with each image's best-fitting meanshape (mask IoU under the GT
+    # camera, every meanshape forced in turn) instead of the head's argmax: what the
+    # mask objective alone can tell apart, and how often the head picks that one.
+    best_fit = col.fit.argmax(1)
+    fit = classification_accuracy(best_fit, col.cat, S, K)
+    m["cls_acc_mask_fit"] = fit.majority_accuracy
+    m["selection_is_best_fit"] = float((best_fit == argmax).float().mean())
+    merged = _merged_two_wheelers(col.cat, classes)
+    if merged is not None:
+        merged_cls = classification_accuracy(argmax, merged, S, K)
+        m["cls_acc_merged"] = merged_cls.majority_accuracy
+    usage = meanshape_usage(col.weights)
+    m["meanshape_mean_weight"] = usage.mean_weight.tolist()
+    m["meanshape_argmax_fraction"] = usage.argmax_fraction.tolist()
+    return m
+
+
+def _pose_metrics(col: _Collected) -> dict[str, float]:
+    """Mean pose errors of the predicted cameras against the ground truth."""
+    pe = pose_errors(*col.cams)
+    keys = ("azimuth", "elevation", "roll", "rotation", "scale", "translation")
+    return {k: float(getattr(pe, k).float().mean()) for k in keys}
+
+
+def _fid_metrics(col: _Collected, params: EvalParams, device) -> dict[str, Any]:
+    """Dataset-level FID, or None with the reason it could not run."""
+    if not params.inception_weights:
+        return {
+            "fid": None,
+            "fid_reason": "no InceptionV3 weights (eval.inception_weights)",
+        }
+    try:
+        net = InceptionFeatures(params.inception_weights).to(device)
+        return {
+            "fid": fid(torch.cat(col.real), torch.cat(col.fake), net),
+            "fid_protocol": (
+                "dataset level: all GT-masked test crops vs all renders, "
+                "torchvision InceptionV3 pool features"
+            ),
+        }
+    except FIDUnavailableError as e:
+        return {"fid": None, "fid_reason": str(e)}
 
 
 def evaluate(
@@ -149,7 +473,7 @@ def evaluate(
     device: str | torch.device = "cpu",
     batch_size: int = 16,
     measure_perf: bool = True,
-    progress: Optional[Callable] = None,
+    progress: Callable | None = None,
 ) -> EvalResult:
     """Evaluate a trained model on the test split.
 
@@ -169,150 +493,45 @@ def evaluate(
     """
     device = torch.device(device)
     model = model.to(device).eval()
-    size = test_ds.image_size
-    raster = SoftRasterizer.for_image_size(size)
-    faces, sphere = model.faces, model.sphere_verts
-    manifest = test_ds.manifest
-    shapes = load_shapes(collection_dir, manifest["shape_id"].iloc[test_ds.rows].tolist())
+    raster = SoftRasterizer.for_image_size(test_ds.image_size)
+    shape_ids = test_ds.manifest["shape_id"]
+    shapes = load_shapes(collection_dir, shape_ids.iloc[test_ds.rows].tolist())
     loader = DataLoader(test_ds, batch_size=batch_size, shuffle=False)
-    keep = {k: [] for k in ("iou_pred", "iou_gt", "fit", "ssim", "l1", "cat", "weights", "verts", "rows",
-                            "s", "t", "q", "s_gt", "t_gt", "q_gt")}
-    real, fake = [], []
-    qual = []
-    with torch.no_grad():
-        it = progress(loader) if progress else loader
-        for batch in it:
-            image = batch["image"].to(device)
-            mask = batch["mask"].to(device)
-            cam = batch["cam"].to(device)
-            out = model(image)
-            s, t, q = out.cam.s, out.cam.t, out.cam.q
-            pred = raster(project(out.verts, s, t, q), faces, None, out.texture, sphere)
-            gtc = raster(project(out.verts, cam[:, :1], cam[:, 1:3], cam[:, 3:]), faces, None, out.texture, sphere)
-            keep["iou_pred"].append(mask_iou(pred.alpha, mask, params.mask_threshold))
-            keep["iou_gt"].append(mask_iou(gtc.alpha, mask, params.mask_threshold))
-            keep["fit"].append(forced_meanshape_ious(model, image, cam, mask, raster, params.mask_threshold).cpu())
-            target = image * mask
-            keep["ssim"].append(ssim(pred.rgb.clamp(0, 1), target))
-            keep["l1"].append(l1(pred.rgb.clamp(0, 1), target))
-            keep["cat"].append(batch["category"])
-            keep["weights"].append(out.weights.cpu())
-            keep["verts"].append(out.verts.cpu())
-            keep["rows"].append(batch["index"])
-            for k, v in (("s", s), ("t", t), ("q", q), ("s_gt", cam[:, :1]), ("t_gt", cam[:, 1:3]), ("q_gt", cam[:, 3:])):
-                keep[k].append(v.cpu())
-            if params.inception_weights:
-                real.append(target.cpu())
-                fake.append(pred.rgb.clamp(0, 1).cpu())
-            if sum(x["image"].shape[0] for x in qual) < params.qualitative_count:
-                qual.append({"image": image.cpu(), "mask": mask.cpu(), "out": out, "rgb_pred": pred.rgb.cpu()})
-    cat = torch.cat(keep["cat"])
-    weights = torch.cat(keep["weights"])
-    verts = torch.cat(keep["verts"])
-    rows = torch.cat(keep["rows"]).numpy()
-    ious_pred, ious_gt = torch.cat(keep["iou_pred"]).cpu(), torch.cat(keep["iou_gt"]).cpu()
-    ssims, l1s = torch.cat(keep["ssim"]).cpu(), torch.cat(keep["l1"]).cpu()
+    col = _collect(
+        model, progress(loader) if progress else loader, raster, params, device
+    )
 
-    m: dict[str, Any] = {
-        "num_test": int(len(cat)),
-        "mask_iou_pred_cam": float(ious_pred.mean()),
-        "mask_iou_gt_cam": float(ious_gt.mean()),
-        "mask_threshold": params.mask_threshold,
-        "ssim": float(ssims.mean()),
-        "l1": float(l1s.mean()),
-        "level": int(model.level),
-        "num_verts": int(model.meanshapes.shape[1]),
-    }
-    # 3D IoU against the instance's ground-truth mesh.
-    shape_ids = manifest["shape_id"].to_numpy()[rows]
-    has = np.array([isinstance(x, str) and x in shapes for x in shape_ids])
-    iou_s = iou_v = None
-    if has.any():
-        idx = np.flatnonzero(has)
-        gt = [shapes[shape_ids[i]] for i in idx]
-        pv = verts[idx]
-        align = None
-        if params.global_alignment:
-            align = global_mean_alignment(list(pv), [g[0] for g in gt])
-        iou_s = mesh_iou3d(pv, faces.cpu(), gt, method="surface_fill", resolution=params.voxel_resolution, alignment=align)
-        iou_v = mesh_iou3d(pv, faces.cpu(), gt, method="solid", resolution=params.voxel_resolution, alignment=align)
-        m["num_test_with_3d"] = int(has.sum())
-        m["global_alignment"] = params.global_alignment
-    else:
-        m["iou3d_reason"] = "no 3D ground truth in this dataset"
-    # Per class, then the class mean (as the paper's per-class tables).
-    per_class: dict[str, dict[str, float]] = {}
-    for k, name in enumerate(classes):
-        sel = (cat == k).numpy()
-        if not sel.any():
-            continue
-        d = {
-            "count": int(sel.sum()),
-            "mask_iou_pred_cam": float(ious_pred[sel].mean()),
-            "mask_iou_gt_cam": float(ious_gt[sel].mean()),
-            "ssim": float(ssims[sel].mean()),
-            "l1": float(l1s[sel].mean()),
-        }
-        if iou_s is not None:
-            pos = np.flatnonzero(has & sel)
-            where = np.searchsorted(np.flatnonzero(has), pos)
-            if len(pos):
-                d["iou3d_surface"] = float(iou_s[where].mean())
-                d["iou3d_solid"] = float(iou_v[where].mean())
-        per_class[name] = d
-    m["per_class"] = per_class
-    if iou_s is not None:
-        m["iou3d_surface"] = float(np.mean([d["iou3d_surface"] for d in per_class.values() if "iou3d_surface" in d]))
-        m["iou3d_solid"] = float(np.mean([d["iou3d_solid"] for d in per_class.values() if "iou3d_solid" in d]))
-        m["iou3d_protocol"] = (
-            f"{params.voxel_resolution}^3 grid over [-0.5, 0.5]^3; mean over instances per class, then over classes"
-        )
-    # Shape selection as a classifier.
-    S = weights.shape[1]
-    argmax = weights.argmax(1)
-    cls = classification_accuracy(argmax, cat, S, len(classes))
-    m["cls_acc_majority"] = cls.majority_accuracy
-    m["cls_acc_hungarian"] = cls.hungarian_accuracy
-    m["cls_confusion"] = cls.confusion.tolist()
-    # The same with each image's best-fitting meanshape (mask IoU under the GT camera,
-    # every meanshape forced in turn) instead of the head's argmax: what the mask
-    # objective alone can tell apart, and how often the head picks that meanshape.
-    best_fit = torch.cat(keep["fit"]).argmax(1)
-    m["cls_acc_mask_fit"] = classification_accuracy(best_fit, cat, S, len(classes)).majority_accuracy
-    m["selection_is_best_fit"] = float((best_fit == argmax).float().mean())
-    if "bicycle" in classes and "motorbike" in classes:
-        merged = cat.clone()
-        merged[cat == classes.index("motorbike")] = classes.index("bicycle")
-        m["cls_acc_merged"] = classification_accuracy(argmax, merged, S, len(classes)).majority_accuracy
-    usage = meanshape_usage(weights)
-    m["meanshape_mean_weight"] = usage.mean_weight.tolist()
-    m["meanshape_argmax_fraction"] = usage.argmax_fraction.tolist()
-    # Pose.
-    pe = pose_errors(*(torch.cat(keep[k]) for k in ("s", "t", "q", "s_gt", "t_gt", "q_gt")))
-    m["pose"] = {k: float(getattr(pe, k).float().mean()) for k in ("azimuth", "elevation", "roll", "rotation", "scale", "translation")}
-    # FID, dataset level.
-    if params.inception_weights:
-        try:
-            net = InceptionFeatures(params.inception_weights).to(device)
-            m["fid"] = fid(torch.cat(real), torch.cat(fake), net)
-            m["fid_protocol"] = "dataset level: all GT-masked test crops vs all renders, torchvision InceptionV3 pool features"
-        except FIDUnavailableError as e:
-            m["fid"], m["fid_reason"] = None, str(e)
-    else:
-        m["fid"], m["fid_reason"] = None, "no InceptionV3 weights (eval.inception_weights)"
+    m = _image_metrics(col, params, model)
+    faces = model.faces.cpu()
+    iou3d = _iou3d(col.verts, faces, shape_ids.to_numpy()[col.rows], shapes, params)
+    m.update(_iou3d_coverage(iou3d, params))
+    m["per_class"] = _per_class(col, classes, iou3d)
+    if iou3d is not None:
+        m.update(_iou3d_class_means(m["per_class"], params.voxel_resolution))
+    m.update(_selection_metrics(col, classes))
+    m["pose"] = _pose_metrics(col)
+    m.update(_fid_metrics(col, params, device))
     if measure_perf:
         m["perf"] = measure_performance(model, device, params.latency_repeats)
-    figures = _figure_arrays(model, qual, params.qualitative_count, weights, cat)
+    figures = _figure_arrays(
+        model, col.qual, params.qualitative_count, col.weights, col.cat
+    )
     return EvalResult(m, figures)
 
 
 @torch.no_grad()
-def _figure_arrays(model: MCMR, qual: list[dict], count: int, weights, cat) -> dict[str, np.ndarray]:
+def _figure_arrays(
+    model: MCMR, qual: list[dict], count: int, weights, cat
+) -> dict[str, np.ndarray]:
     faces, sphere = model.faces, model.sphere_verts
     size = 96
     # Learned meanshapes at 5 rotations.
     ms = render_turntable(model.meanshapes.detach(), faces, size)
-    figs = {"meanshapes": ms.cpu().numpy(), "weights": weights.numpy(), "category": cat.numpy()}
+    figs = {
+        "meanshapes": ms.cpu().numpy(),
+        "weights": weights.numpy(),
+        "category": cat.numpy(),
+    }
     if qual:
         image = torch.cat([q["image"] for q in qual])[:count]
         outs = [q["out"] for q in qual]
@@ -322,7 +541,15 @@ def _figure_arrays(model: MCMR, qual: list[dict], count: int, weights, cat) -> d
         rgb_pred = torch.cat([q["rgb_pred"] for q in qual])[:count]
         figs["q_input"] = image.numpy()
         figs["q_render"] = rgb_pred.clamp(0, 1).numpy()
-        figs["q_meanshape"] = render_turntable(meanshape, faces, size, views=1)[:, 0].cpu().numpy()
-        figs["q_shape"] = render_turntable(verts, faces, size, views=1)[:, 0].cpu().numpy()
-        figs["q_textured"] = render_turntable(verts, faces, size, texture=tex, sphere_verts=sphere).cpu().numpy()
+        figs["q_meanshape"] = (
+            render_turntable(meanshape, faces, size, views=1)[:, 0].cpu().numpy()
+        )
+        figs["q_shape"] = (
+            render_turntable(verts, faces, size, views=1)[:, 0].cpu().numpy()
+        )
+        figs["q_textured"] = (
+            render_turntable(verts, faces, size, texture=tex, sphere_verts=sphere)
+            .cpu()
+            .numpy()
+        )
     return figs
