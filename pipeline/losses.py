@@ -28,18 +28,6 @@ from pipeline.geometry.checks import check_shape
 from pipeline.geometry.laplacian import laplacian_smoothing_loss
 from pipeline.render.rasterize import OFFICIAL_GAMMA, SoftRasterizer, render_sigma
 
-TERMS = (
-    "mask",
-    "smooth_shape",
-    "smooth_deform",
-    "deform",
-    "pose",
-    "pose_reg",
-    "color",
-    "style",
-    "percept",
-)
-
 
 class NonFiniteLossError(FloatingPointError):
     """A loss term became NaN or inf; names the term(s) and the training step."""
