@@ -67,7 +67,9 @@ def rasterize_exact(
     Raises:
         ValueError: on bad shapes, or ``texture`` without ``sphere_verts``.
     """
-    texture = check_inputs("rasterize_exact", verts, faces, face_colors, texture, sphere_verts)
+    texture = check_inputs(
+        "rasterize_exact", verts, faces, face_colors, texture, sphere_verts
+    )
     n, nf = verts.shape[0], faces.shape[0]
     height, width = image_hw(image_size)
     device, dtype = verts.device, verts.dtype
@@ -75,25 +77,8 @@ def rasterize_exact(
     npix = n * height * width
 
     fv = verts.detach()[:, faces].reshape(n * nf, 3, 3)  # (M, 3, 3)
-    face, row, col = face_pixel_pairs(fv[..., :2], height, width, 1e-6)
-    px = (2 * col + 1).to(dtype) / width - 1.0
-    py = (2 * row + 1).to(dtype) / height - 1.0
-    G = face_table(fv, with_z=True).index_select(1, face)  # (19, P)
-    # cross(e_k, p - v_k) * 1/(2A) is the barycentric of corner k + 2.
-    cross = G[6:9] * (py - G[3:6]) - G[9:12] * (px - G[0:3])  # (3, P)
-    bary = (cross.roll(-1, dims=0) * G[15]).T  # (P, 3)
-    inside = (bary >= 0).all(dim=1) & (G[15] != 0)
-    sel = torch.nonzero(inside).squeeze(1)
-    face, bary = face[sel], bary[sel]
-    pix = (face // nf) * (height * width) + row[sel] * width + col[sel]
-    z = (bary * G[16:19, sel].T).sum(1)  # (K,)
-
-    zbuf = torch.full((npix,), float("inf"), dtype=dtype, device=device)
-    zbuf.scatter_reduce_(0, pix, z, "amin")
-    front = z == zbuf[pix]
-    order = torch.arange(face.shape[0], device=device)
-    winner = torch.full((npix,), -1, dtype=torch.long, device=device)
-    winner.scatter_reduce_(0, pix, torch.where(front, order, -1), "amax")
+    face, pix, bary, z = _covering_pairs(fv, nf, height, width)
+    zbuf, winner = _zbuffer(pix, z, npix)
     covered = winner >= 0
     w = winner.clamp_min(0)
     pix_to_face = torch.where(covered, face[w] % nf, -1) if face.numel() else winner
@@ -113,12 +98,9 @@ def rasterize_exact(
         if face_colors is not None:
             colors = face_colors.detach().reshape(n * nf, 3).index_select(0, wf)
         else:
+            sphere = sphere_verts.to(device=device, dtype=dtype)[faces]
             colors = face_sphere_uv_colors(
-                texture.detach(),
-                sphere_verts.to(device=device, dtype=dtype)[faces],
-                wf,
-                nf,
-                bary_img[cov],
+                texture.detach(), sphere, wf, nf, bary_img[cov]
             )
         rgb[cov] = colors.to(dtype)
         rgb = rgb.reshape(n, height, width, 3).permute(0, 3, 1, 2).contiguous()
@@ -129,3 +111,51 @@ def rasterize_exact(
         bary_img.reshape(n, height, width, 3),
         zbuf.reshape(n, height, width),
     )
+
+
+def _covering_pairs(fv: torch.Tensor, nf: int, height: int, width: int):
+    """The (pixel, face) pairs whose pixel centre lies inside or on the face.
+
+    Args:
+        fv: (M, 3, 3) float, batched faces (m = n F + f).
+        nf: F.
+        height: H.
+        width: W.
+
+    Returns:
+        face (K,) long batched face, pix (K,) long batched pixel ``n H W + i W +
+        j``, bary (K, 3) float barycentrics, z (K,) float interpolated depth.
+    """
+    dtype = fv.dtype
+    face, row, col = face_pixel_pairs(fv[..., :2], height, width, 1e-6)
+    px = (2 * col + 1).to(dtype) / width - 1.0
+    py = (2 * row + 1).to(dtype) / height - 1.0
+    G = face_table(fv, with_z=True).index_select(1, face)  # (19, P)
+    # cross(e_k, p - v_k) * 1/(2A) is the barycentric of corner k + 2.
+    cross = G[6:9] * (py - G[3:6]) - G[9:12] * (px - G[0:3])  # (3, P)
+    bary = (cross.roll(-1, dims=0) * G[15]).T  # (P, 3)
+    inside = (bary >= 0).all(dim=1) & (G[15] != 0)
+    sel = torch.nonzero(inside).squeeze(1)
+    face, bary = face[sel], bary[sel]
+    pix = (face // nf) * (height * width) + row[sel] * width + col[sel]
+    z = (bary * G[16:19, sel].T).sum(1)  # (K,)
+    return face, pix, bary, z
+
+
+def _zbuffer(pix: torch.Tensor, z: torch.Tensor, npix: int):
+    """Nearest depth per pixel and its pair.
+
+    A tie goes to the later pair; pairs come sorted by batched face, so to the
+    larger face index.
+
+    Returns:
+        zbuf (npix,) float, +inf where empty; winner (npix,) long pair index, -1
+        where empty.
+    """
+    zbuf = torch.full((npix,), float("inf"), dtype=z.dtype, device=z.device)
+    zbuf.scatter_reduce_(0, pix, z, "amin")
+    front = z == zbuf[pix]
+    order = torch.arange(pix.shape[0], device=z.device)
+    winner = torch.full((npix,), -1, dtype=torch.long, device=z.device)
+    winner.scatter_reduce_(0, pix, torch.where(front, order, -1), "amax")
+    return zbuf, winner

@@ -27,7 +27,7 @@ class _Bilinear(torch.autograd.Function):
 
     @staticmethod
     def forward(ctx, texture, idx, wts):
-        n, c, ht, wt = texture.shape
+        _, c, ht, wt = texture.shape
         flat = texture.reshape(-1)
         out = texture.new_empty(c, idx.shape[1])
         for ch in range(c):
