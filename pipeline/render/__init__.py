@@ -1,4 +1,9 @@
-"""Rendering: the differentiable soft rasterizer and the exact z-buffer one."""
+"""Rendering: the differentiable soft rasterizer, the exact z-buffer one, turntables.
+
+``rasterize`` (soft, SoftRas) and ``exact`` (hard) share ``inputs`` (call checks) and
+``pairs`` (sparse face/pixel enumeration); ``texture`` samples the UV texture,
+``turntable`` renders canonical shapes for figures and previews.
+"""
 
 from pipeline.render.exact import ExactRasterOutput, rasterize_exact
 from pipeline.render.pairs import cutoff_radius, face_pixel_pairs
