@@ -20,8 +20,8 @@ import pyarrow.parquet as pq
 from PIL import Image, ImageDraw
 
 from pipeline.atomic import atomic_file
-from pipeline.evaluate import render_turntable
 from pipeline.meshio import read_obj
+from pipeline.render import render_turntable
 
 BORDER = 2
 

@@ -26,24 +26,7 @@ from torch import nn
 from pipeline.geometry.camera import flip_camera, project
 from pipeline.geometry.checks import check_shape
 from pipeline.geometry.laplacian import laplacian_smoothing_loss
-from pipeline.render.rasterize import SoftRasterizer
-
-TERMS = (
-    "mask",
-    "smooth_shape",
-    "smooth_deform",
-    "deform",
-    "pose",
-    "pose_reg",
-    "color",
-    "style",
-    "percept",
-)
-
-# Official SoftRas settings at 256 px (sigma_val 1e-5, gamma_val 1e-4).
-OFFICIAL_SIGMA = 1e-5
-OFFICIAL_GAMMA = 1e-4
-OFFICIAL_SIZE = 256
+from pipeline.render.rasterize import OFFICIAL_GAMMA, SoftRasterizer, render_sigma
 
 
 class NonFiniteLossError(FloatingPointError):
@@ -450,22 +433,6 @@ def mcmr_losses(
     return LossOutput(total, terms, lpips_net is not None, rgb, alpha, mask, image)
 
 
-def render_sigma(image_size: int) -> float:
-    """SoftRas sigma giving the official 256 px blur (in pixels) at ``image_size``.
-
-    sigma is in squared NDC units and one pixel is 2 / size NDC, so keeping the
-    cut-off radius ``sqrt(sigma ln(1/eps - 1))`` at the same number of pixels
-    (about 1.2) scales sigma by ``(256 / size)^2``; at 256 px it is the official 1e-5.
-
-    Args:
-        image_size: H = W.
-
-    Returns:
-        sigma.
-    """
-    return OFFICIAL_SIGMA * (OFFICIAL_SIZE / image_size) ** 2
-
-
 class MCMRCriterion(nn.Module):
     """Holds the soft rasterizer and the optional LPIPS net; calls :func:`mcmr_losses`.
 
@@ -474,7 +441,8 @@ class MCMRCriterion(nn.Module):
         weights: ``LossWeights`` (or mapping).
         vgg_weights: local torchvision VGG16 state dict for LPIPS; None = term off.
         sigma: rasterizer sigma; default :func:`render_sigma` (official at 256 px).
-        gamma: rasterizer gamma (official 1e-4).
+        gamma: rasterizer gamma (official 1e-4). With both defaults the renderer is
+            ``SoftRasterizer.for_image_size(image_size)``, the one evaluation uses.
     """
 
     def __init__(

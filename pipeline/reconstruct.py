@@ -65,10 +65,10 @@ from pipeline.data.images import (
     read_user_mask,
     user_image_array,
 )
-from pipeline.evaluate import render_turntable
 from pipeline.geometry import hamilton_product, quaternion_to_euler
 from pipeline.meshio import write_obj
 from pipeline.model import MCMR
+from pipeline.render import render_turntable
 
 IMAGE_SUFFIXES = {
     ".png",

@@ -21,7 +21,7 @@ within ``r = sqrt(sigma * ln(1/dist_eps - 1))`` of the triangle (~1.2 px at 256
 px with the defaults). Work is proportional to those (pixel, face) pairs:
 
 1. Scanline runs: per face and image row, the x-span of the triangle clipped to
-   the band ``|y - y_row| <= r``, widened by r (``_scanline_spans``); almost only
+   the band ``|y - y_row| <= r``, widened by r (``pairs.scanline_spans``); almost only
    pairs within the cut-off are enumerated, with no Python loop over faces or
    pixels.
 2. Dense blocks: runs of equal length L form (L, runs) blocks (``_run_table``,
@@ -47,24 +47,27 @@ vertex positions get none through the texture coordinates.
 
 from __future__ import annotations
 
-import math
+from dataclasses import dataclass
 from typing import NamedTuple
 
 import torch
 from torch import nn
 
-from pipeline.geometry.checks import check_shape
-from pipeline.render.texture import _sphere_uv_planes
+from pipeline.render.inputs import check_inputs, image_hw
+from pipeline.render.pairs import Spans, cutoff_radius, face_table, scanline_spans
+from pipeline.render.texture import face_sphere_uv_planes
 
 # Softmax weights below exp(-_SOFTMAX_CUTOFF) of the pixel maximum are dropped.
 # The maximum face has weight >= dist_eps (its D is at least dist_eps), so the
 # dropped mass is < e^-40 / 1e-4 ~ 4e-14 relative per pair.
 _SOFTMAX_CUTOFF = 40.0
-# Twice the signed area (in NDC^2) under which a face is degenerate: never
-# inside, constant barycentrics (one pixel at 256 px is 6e-5 NDC^2).
-_DEGENERATE_AREA = 1e-12
 # Pairs per chunk on CPU (see _chunks).
 _CPU_CHUNK = 1 << 15
+
+# Official SoftRas settings at 256 px (sigma_val 1e-5, gamma_val 1e-4).
+OFFICIAL_SIGMA = 1e-5
+OFFICIAL_GAMMA = 1e-4
+OFFICIAL_SIZE = 256
 
 
 class RasterOutput(NamedTuple):
@@ -80,173 +83,149 @@ class RasterOutput(NamedTuple):
     alpha: torch.Tensor
 
 
-def check_inputs(name, verts, faces, face_colors, texture, sphere_verts):
-    """Validate a rasterizer call (shared by the soft and the exact rasterizer).
+@dataclass(frozen=True)
+class _Call:
+    """Sizes and settings of one :func:`soft_rasterize` call (forward and backward).
 
-    Args:
-        name: the caller, for messages.
-        verts: (N, V, 3) float; faces: (F, 3) long; face_colors: (N, F, 3) or None;
-        texture: (N, 3, Ht, Wt) or None; sphere_verts: (V, 3) or None.
-
-    Returns:
-        ``texture``, or None when ``face_colors`` is given (colours win).
-
-    Raises:
-        ValueError: on bad shapes, or ``texture`` without ``sphere_verts``.
-    """
-    check_shape(verts, "N V 3", "verts")
-    check_shape(faces, "F 3", "faces")
-    n, num_verts = verts.shape[:2]
-    if face_colors is not None:
-        check_shape(face_colors, f"{n} {faces.shape[0]} 3", "face_colors")
-        return None
-    if texture is not None:
-        check_shape(texture, f"{n} 3 H W", "texture")
-        if sphere_verts is None:
-            raise ValueError(f"{name}: texture needs sphere_verts (V, 3)")
-        check_shape(sphere_verts, f"{num_verts} 3", "sphere_verts")
-    return texture
-
-
-def _image_hw(image_size) -> tuple[int, int]:
-    if isinstance(image_size, int):
-        return image_size, image_size
-    h, w = image_size
-    return int(h), int(w)
-
-
-def cutoff_radius(sigma: float, dist_eps: float) -> float:
-    """Distance (NDC) beyond which an outside face has coverage below ``dist_eps``.
-
-    Args:
-        sigma: sharpness of the coverage sigmoid (squared NDC units).
-        dist_eps: coverage threshold.
-
-    Returns:
-        ``sqrt(sigma * ln(1/dist_eps - 1))``.
-    """
-    return math.sqrt(sigma * math.log(1.0 / dist_eps - 1.0))
-
-
-def _index_range(lo: torch.Tensor, hi: torch.Tensor, size: int):
-    """Pixel indices whose centres (2i+1)/size - 1 lie in [lo, hi], clamped."""
-    lo = lo.clamp(-2.0, 2.0)
-    hi = hi.clamp(-2.0, 2.0)
-    i0 = torch.ceil(((lo + 1.0) * size - 1.0) * 0.5).long().clamp_min(0)
-    i1 = torch.floor(((hi + 1.0) * size - 1.0) * 0.5).long().clamp_max(size - 1)
-    return i0, i1
-
-
-def _runs(counts: torch.Tensor):
-    """Owner and local index of each element of the concatenated ranges ``counts``."""
-    total = int(counts.sum())  # host sync: sizes the next tensors
-    owner = torch.repeat_interleave(
-        torch.arange(counts.shape[0], device=counts.device), counts, output_size=total
-    )
-    starts = torch.cumsum(counts, 0) - counts
-    local = torch.arange(total, device=counts.device) - starts.index_select(0, owner)
-    return owner, local
-
-
-class _Spans(NamedTuple):
-    fr_face: torch.Tensor  # (R,) long, face of each (face, row) run
-    fr_row: torch.Tensor  # (R,) long, image row of the run
-    fr_col0: torch.Tensor  # (R,) long, first column of the run
-    ncols: torch.Tensor  # (R,) long, number of pixels in the run (may be 0)
-
-
-def _scanline_spans(
-    face_xy: torch.Tensor, height: int, width: int, radius: float
-) -> _Spans:
-    """Runs of pixels, one per (face, row), covering all pixels within ``radius``."""
-    finite = torch.isfinite(face_xy).all(2).all(1)  # (M,)
-    xy = torch.nan_to_num(face_xy, nan=0.0, posinf=0.0, neginf=0.0)
-    x = xy[..., 0].T.contiguous()  # (3, M)
-    y = xy[..., 1].T.contiguous()
-    i0, i1 = _index_range(y.amin(0) - radius, y.amax(0) + radius, height)
-    j0, j1 = _index_range(x.amin(0) - radius, x.amax(0) + radius, width)
-    nrows = (i1 - i0 + 1).clamp_min(0) * ((j1 >= j0) & finite)  # (M,)
-    fr_face, local = _runs(nrows)  # (R,)
-    fr_row = i0.index_select(0, fr_face) + local
-    yr = (2 * fr_row + 1).to(face_xy.dtype) / height - 1.0  # (R,)
-    lo, hi = yr - radius, yr + radius
-    xa, ya = x.index_select(1, fr_face), y.index_select(1, fr_face)  # (3, R)
-    xb, yb = xa.roll(-1, dims=0), ya.roll(-1, dims=0)  # edge k: corner k -> k + 1
-    # Clip each edge to the band |y - yr| <= radius; the clipped edges' x-range
-    # is that of the triangle in the band. A horizontal edge gets dy = 1e-30:
-    # its t-interval is then [0, 1] inside the band and empty outside.
-    dy = yb - ya
-    flat = torch.lt(dy.abs(), 1e-20, out=torch.empty_like(dy))
-    inv_dy = 1.0 / torch.addcmul(dy, flat, dy, value=-1.0).add_(flat, alpha=1e-30)
-    t_lo = (lo - ya).mul_(inv_dy)
-    t_hi = (hi - ya).mul_(inv_dy)
-    t0 = torch.minimum(t_lo, t_hi).clamp_min_(0.0)
-    t1 = torch.maximum(t_lo, t_hi).clamp_max_(1.0)
-    miss = torch.gt(t0, t1, out=torch.empty_like(dy)).mul_(1e9)  # float masks: fast
-    t0.clamp_max_(1.0)  # keep the x of missed edges finite; ``miss`` discards them
-    t1.clamp_min_(0.0)
-    dx = xb - xa
-    xs0 = torch.addcmul(xa, t0, dx)
-    xs1 = torch.addcmul(xa, t1, dx)
-    xlo = (torch.minimum(xs0, xs1) + miss).amin(0)  # (R,)
-    xhi = (torch.maximum(xs0, xs1) - miss).amax(0)
-    c0, c1 = _index_range(xlo - radius, xhi + radius, width)
-    return _Spans(fr_face, fr_row, c0, (c1 - c0 + 1).clamp_min(0))
-
-
-def face_pixel_pairs(face_xy: torch.Tensor, height: int, width: int, radius: float):
-    """All (face, pixel) pairs with the pixel centre within ``radius`` of the face.
-
-    Enumerated per face and image row: the x-span of the triangle clipped to the
-    band ``|y - y_row| <= radius``, widened by ``radius``. Conservative: a few
-    pairs near the corners lie farther than ``radius``. Pairs come sorted by face,
-    then row, then column.
-
-    Args:
-        face_xy: (M, 3, 2) float, projected corners of M faces (x, y normalised).
+    Attributes:
+        batch: N.
         height: H.
         width: W.
-        radius: r >= 0 in normalised units.
-
-    Returns:
-        pair_face: (P,) long, face index in [0, M).
-        pair_row: (P,) long, pixel row i.
-        pair_col: (P,) long, pixel column j.
+        num_faces: F, faces per mesh; batched face ``m = n F + f``.
+        sigma: coverage sharpness.
+        gamma: depth-softmax temperature.
+        eps: ``zbar`` of the background term.
+        znear: depth mapped to ``zbar = 1``.
+        zfar: depth mapped to ``zbar = 0``.
     """
-    check_shape(face_xy, "M 3 2", "face_xy")
-    sp = _scanline_spans(face_xy, height, width, radius)
-    owner, local = _runs(sp.ncols)  # (P,)
-    return (
-        sp.fr_face.index_select(0, owner),
-        sp.fr_row.index_select(0, owner),
-        sp.fr_col0.index_select(0, owner) + local,
-    )
+
+    batch: int
+    height: int
+    width: int
+    num_faces: int
+    sigma: float
+    gamma: float
+    eps: float
+    znear: float
+    zfar: float
+
+    @property
+    def npix(self) -> int:
+        """N H W, the number of batched pixels."""
+        return self.batch * self.height * self.width
+
+    @property
+    def num_batched_faces(self) -> int:
+        """M = N F."""
+        return self.batch * self.num_faces
 
 
-def _face_table(face_verts: torch.Tensor, with_z: bool) -> torch.Tensor:
-    """Per-face constants, one row each, gathered per pair along dim 1.
+class _CoverageTerms(NamedTuple):
+    """Silhouette terms of the P enumerated (pixel, face) pairs, kept for backward.
 
-    Rows: corners x (0-2), y (3-5), edge k -> k+1 x (6-8), y (9-11), 1/|e_k|^2
-    (12-14), 1/(2 A) (15, 0 for degenerate faces) and, with ``with_z``, the
-    corner depths (16-18).
+    Outside pairs beyond the cut-off keep zero terms (they are dropped).
 
-    Args:
-        face_verts: (M, 3, 3) float.
-        with_z: append the depths.
-
-    Returns:
-        (16 or 19, M) float, contiguous.
+    Attributes:
+        pix: (P,) long, batched pixel ``n H W + i W + j``.
+        kedge: (P,) long, edge slot ``3 m + k`` of the face's edge closest to the
+            pixel centre (edge k runs from corner k to k + 1).
+        logq: (P,) float, ``log(1 - D)``.
+        sD: (P,) float, ``delta D``.
+        t: (P,) float, position of the closest point on edge k (0 at corner k).
+        rx: (P,) float, x of the pixel centre minus the closest point.
+        ry: (P,) float, y of it.
     """
-    vx, vy = face_verts[..., 0].T, face_verts[..., 1].T  # (3, M)
-    ex, ey = vx.roll(-1, dims=0) - vx, vy.roll(-1, dims=0) - vy
-    inv_len2 = 1.0 / (ex * ex + ey * ey).clamp_min(1e-30)
-    area2 = ex[0] * ey[1] - ey[0] * ex[1]  # (M,) twice the signed area
-    degenerate = area2.abs() < _DEGENERATE_AREA
-    inv_area2 = torch.where(degenerate, 0.0, 1.0 / torch.where(degenerate, 1.0, area2))
-    rows = [vx, vy, ex, ey, inv_len2, inv_area2[None]]
-    if with_z:
-        rows.append(face_verts[..., 2].T)
-    return torch.cat(rows, dim=0).contiguous()
+
+    pix: torch.Tensor
+    kedge: torch.Tensor
+    logq: torch.Tensor
+    sD: torch.Tensor
+    t: torch.Tensor
+    rx: torch.Tensor
+    ry: torch.Tensor
+
+
+class _DepthCandidates(NamedTuple):
+    """Colour inputs of the P pairs, alive only until the colour pairs are chosen.
+
+    Attributes:
+        face: (P,) long, batched face m.
+        zbar: (P,) float, normalised depth (1 near, 0 far); -1e30 for pairs that
+            take no part in the colour.
+        raw_bary: (3, P) float, unclipped barycentrics of the pixel centre.
+    """
+
+    face: torch.Tensor
+    zbar: torch.Tensor
+    raw_bary: torch.Tensor
+
+
+class _ColorPairs(NamedTuple):
+    """The Q pairs that carry colour weight, and the background term.
+
+    Attributes:
+        q: (Q,) long, index of the pair among the P pairs (unique).
+        pix: (Q,) long, batched pixel.
+        pixn: (Q,) long, flat index of channel 0 of that pixel in (N, 3, H, W).
+        face: (Q,) long, batched face m.
+        sD: (Q,) float, ``delta D``.
+        omD: (Q,) float, ``1 - D``.
+        E: (Q,) float, ``exp((zbar - zmax) / gamma)``.
+        raw_bary: (3, Q) float, unclipped barycentrics.
+        zmax: (N H W,) float, SoftRas' per-pixel maximum of ``zbar``, background
+            included.
+        background: (3,) float, background colour.
+    """
+
+    q: torch.Tensor
+    pix: torch.Tensor
+    pixn: torch.Tensor
+    face: torch.Tensor
+    sD: torch.Tensor
+    omD: torch.Tensor
+    E: torch.Tensor
+    raw_bary: torch.Tensor
+    zmax: torch.Tensor
+    background: torch.Tensor
+
+
+@dataclass(frozen=True)
+class _ForwardPairs:
+    """What the no-grad forward computed, handed to :class:`_SoftAggregate`.
+
+    It must never hold an output of the Function: output -> grad_fn -> ctx ->
+    record -> output is a cycle only the slow cyclic GC breaks, keeping hundreds
+    of MB alive per step.
+
+    Attributes:
+        call: sizes and settings.
+        table: (16 or 19, M) float, :func:`face_table` of the batched faces.
+        coverage: silhouette terms of the P pairs.
+        color: the colour pairs, None for a silhouette-only call.
+    """
+
+    call: _Call
+    table: torch.Tensor
+    coverage: _CoverageTerms
+    color: _ColorPairs | None
+
+
+class _Blend(NamedTuple):
+    """Per-pixel sums of :class:`_SoftAggregate`'s forward, reused by its backward.
+
+    Attributes:
+        S: (N H W,) float, ``sum_j log(1 - D_j)``.
+        Z: (N H W,) float, the softmax normaliser (background included); None
+            without colour.
+        e: (Q,) float, the softmax weights ``D E`` of the colour pairs; None
+            without colour.
+        colors: (3, Q) float, colour of each colour pair (Q = 0 without colour).
+    """
+
+    S: torch.Tensor
+    Z: torch.Tensor | None
+    e: torch.Tensor | None
+    colors: torch.Tensor
 
 
 def _scatter(size: int, index: torch.Tensor, src: torch.Tensor) -> torch.Tensor:
@@ -266,150 +245,7 @@ def _chunks(total: int, device: torch.device):
     return [(a, min(a + step, total)) for a in range(0, total, step)] or [(0, 0)]
 
 
-class _State:
-    """What the no-grad forward computed, shared with the autograd Function."""
-
-
-class _SoftAggregate(torch.autograd.Function):
-    """(face verts, colours of the colour pairs) -> (alpha, rgb), analytic backward.
-
-    The per-pair quantities are computed without autograd by ``soft_rasterize``
-    and handed over in ``st``; the tensor inputs are there for autograd only.
-    ``colors`` is (3, Q); ``rgb`` comes out as (N, 3, H, W).
-    """
-
-    @staticmethod
-    def forward(ctx, face_verts, colors, st):  # noqa: ARG004
-        S = _scatter(st.npix, st.pix, st.logq)  # sum of log(1 - D) per pixel
-        alpha = -torch.expm1(S)
-        ctx.st = st
-        ctx.set_materialize_grads(False)  # an unused output skips its backward
-        st.S = S
-        if st.has_color:
-            n, hw = st.npix // (st.height * st.width), st.height * st.width
-            e = st.sD_q.abs().mul_(st.E_q)  # (Q,) softmax weights D E
-            bg = torch.exp((st.eps - st.m) / st.gamma)  # (npix,) background weight
-            Z = bg.scatter_add(0, st.pix_q, e)
-            num = bg.view(n, 1, hw) * st.background.view(1, 3, 1)  # (N, 3, HW)
-            flat = num.view(-1)
-            for c in range(3):  # channel c of pixel p is at pixn + c HW
-                flat[c * hw :].scatter_add_(0, st.pixn_q, e * colors[c])
-            rgb = num.div_(Z.view(n, 1, hw))
-            st.Z, st.e, st.colors = Z, e, colors
-            rgb = rgb.view(n, 3, st.height, st.width)
-            ctx.save_for_backward(rgb)  # version check: backward needs it unmodified
-        else:
-            rgb = alpha.new_zeros(0)
-            ctx.mark_non_differentiable(rgb)
-        return alpha, rgb
-
-    @staticmethod
-    @torch.autograd.function.once_differentiable
-    def backward(ctx, g_alpha, g_rgb):
-        st = ctx.st
-        # st must never hold an output: output -> grad_fn -> ctx -> st -> output is a
-        # cycle only the slow cyclic GC breaks, keeping hundreds of MB alive per step.
-        rgb_flat = ctx.saved_tensors[0].reshape(-1) if st.has_color else None
-        M = st.num_faces
-        dev, dtype = st.sD.device, st.sD.dtype
-        g_face = torch.zeros(9, M, dtype=dtype, device=dev)  # [3 i + c, m]
-        g_color, g_d2_color = None, None
-        if st.has_color and g_rgb is not None and st.q.numel() > 0:
-            g_flat = g_rgb.contiguous().view(-1)
-            g_color = torch.empty_like(st.colors)
-            g_d2_color = torch.zeros(st.pix.shape[0], dtype=dtype, device=dev)
-            for a, b in _chunks(st.q.shape[0], dev):
-                _color_backward(st, rgb_flat, g_flat, a, b, g_face, g_color, g_d2_color)
-        # Accumulators per edge slot (face, k) of the distance gradient, as
-        # sum g (1 - t) r (x, y) and sum g t r (x, y); see _edge_grad.
-        acc = torch.zeros(4, 3 * M, dtype=dtype, device=dev)
-        # alpha = 1 - exp(S), S = sum log(1 - D): dalpha/dd2 = exp(S) delta D / sigma.
-        if g_alpha is not None:
-            g_pix = g_alpha.reshape(-1) * torch.exp(st.S) * (1.0 / st.sigma)  # (npix,)
-        for a, b in _chunks(st.pix.shape[0], dev):
-            if g_alpha is not None:
-                g_d2 = g_pix.index_select(0, st.pix[a:b]).mul_(st.sD[a:b])
-                if g_d2_color is not None:
-                    g_d2.add_(g_d2_color[a:b])
-            elif g_d2_color is not None:
-                g_d2 = g_d2_color[a:b]
-            else:
-                break
-            _edge_grad(acc, g_d2, st.rx[a:b], st.ry[a:b], st.t[a:b], st.kedge[a:b])
-        acc = acc.view(4, M, 3)
-        # Vertex k gets the (1 - t) part of edge k and the t part of edge k - 1.
-        g_face[0::3] += (acc[0] + acc[2].roll(1, dims=1)).T
-        g_face[1::3] += (acc[1] + acc[3].roll(1, dims=1)).T
-        return g_face.T.reshape(M, 3, 3), g_color, None
-
-
-def _edge_grad(acc, g_d2, rx, ry, t, kedge):
-    """Accumulate dL/dd2 into the edge-slot accumulators (envelope theorem).
-
-    Only the closest point on the closest edge moves d2: with r = p - q,
-    dd2/dv_k = -2 (1 - t) r and dd2/dv_{k+1} = -2 t r.
-    """
-    w = g_d2 * -2.0
-    gx, gy = w * rx, w.mul_(ry)
-    gxt, gyt = gx * t, gy * t
-    acc[0].scatter_add_(0, kedge, gx.sub_(gxt))
-    acc[1].scatter_add_(0, kedge, gy.sub_(gyt))
-    acc[2].scatter_add_(0, kedge, gxt)
-    acc[3].scatter_add_(0, kedge, gyt)
-
-
-def _color_backward(st, rgb_flat, g_flat, a, b, g_face, g_color, g_d2_color):
-    """Gradient of the colour softmax for colour pairs a:b (in place)."""
-    hw = st.height * st.width
-    pixn, face = st.pixn_q[a:b], st.face_q[a:b]
-    E, e = st.E_q[a:b], st.e[a:b]
-    invZ = 1.0 / st.Z.index_select(0, st.pix_q[a:b])
-    h = torch.zeros_like(e)  # dL/de = sum_c gI_c (c_c - I_c) / Z
-    gI = []
-    for c in range(3):
-        g_c = g_flat[c * hw :].index_select(0, pixn)
-        diff = st.colors[c, a:b] - rgb_flat[c * hw :].index_select(0, pixn)
-        h.addcmul_(g_c, diff)
-        gI.append(g_c)
-    h.mul_(invZ)
-    ez = e * invZ
-    for c in range(3):
-        torch.mul(gI[c], ez, out=g_color[c, a:b])
-    # e = D E: de/dd2 = E delta D (1 - D) / sigma.
-    g_d2 = (h * E).mul_(st.sD_q[a:b]).mul_(st.omD_q[a:b]).mul_(1.0 / st.sigma)
-    g_d2_color.index_copy_(0, st.q[a:b], g_d2)  # q is unique
-    gz = (h * e).mul_(-1.0 / (st.gamma * (st.zfar - st.znear)))  # dL/dz
-    # z = sum_i c_i z_i / s with c = clamp(w, 0, 1), s = sum c.
-    G = st.table.index_select(1, face)  # (19, c)
-    raw = st.raw_bary_q[:, a:b]  # (3, c)
-    cl = raw.clamp(0.0, 1.0)
-    s = cl.sum(0).clamp_min_(1e-12)
-    bary = cl.div_(s)
-    zf = G[16:19]
-    z = (bary * zf).sum(0)
-    for i in range(3):
-        g_face[3 * i + 2].scatter_add_(0, face, bary[i] * gz)
-    # dz/dw_i = (z_i - z) / s where 0 < w_i < 1; w_i = N_i / (2A) with
-    # N_i = cross(v_{i+1} - p, v_{i+2} - p) and 2A = sum N_j.
-    inner = torch.gt(raw, 0.0, out=torch.empty_like(raw))
-    inner.mul_(torch.lt(raw, 1.0, out=torch.empty_like(raw)))
-    g_w = (zf - z).mul_(inner).mul_(gz / s)  # (3, c)
-    g_n = (g_w - (g_w * raw).sum(0)).mul_(G[15])
-    rem = st.pix_q[a:b] % hw
-    px = (2 * (rem % st.width) + 1).to(raw.dtype) / st.width - 1.0
-    py = (2 * torch.div(rem, st.width, rounding_mode="floor") + 1).to(raw.dtype)
-    py = py / st.height - 1.0
-    qx, qy = G[0:3] - px, G[3:6] - py  # corners relative to p
-    for k in range(3):
-        prev, nxt = (k - 1) % 3, (k + 1) % 3
-        # dN_prev/dv_k = (qy_{k+1}, -qx_{k+1}); dN_next/dv_k = (-qy_{k-1}, qx_{k-1}).
-        gx = g_n[prev] * qy[nxt] - g_n[nxt] * qy[prev]
-        gy = g_n[nxt] * qx[prev] - g_n[prev] * qx[nxt]
-        g_face[3 * k].scatter_add_(0, face, gx)
-        g_face[3 * k + 1].scatter_add_(0, face, gy)
-
-
-def _run_table(sp: _Spans, table: torch.Tensor, nf: int, height: int, width: int):
+def _run_table(sp: Spans, table: torch.Tensor, nf: int, height: int, width: int):
     """Per-run constants for the dense blocks, runs sorted by length.
 
     Pairs are laid out block by block: all runs of length L form an (L, r)
@@ -491,99 +327,189 @@ def _block_layout(counts: list, cpu: bool) -> list:
     return blocks
 
 
-def _pairs_forward(st, sp, table, nf, height, width, radius, dtype):
-    """Per-pair coverage terms (and colour depths) into P-sized buffers.
+class _ClosestEdge(NamedTuple):
+    """Per pair of an (L, runs) block: the closest boundary point, raw barycentrics.
 
-    Per pair, with p the pixel centre and edge k from corner k to k + 1:
+    Attributes:
+        d2: (L, runs) float, squared distance to the triangle's boundary.
+        t: (L, runs) float, position of the closest point on its edge.
+        rx: (L, runs) float, x of the pixel centre minus the closest point.
+        ry: (L, runs) float, y of it.
+        edge: (L, runs) float, index k in {0, 1, 2} of the closest edge.
+        bary: three (L, runs) float, raw barycentric of corner 0, 1, 2.
+    """
+
+    d2: torch.Tensor
+    t: torch.Tensor
+    rx: torch.Tensor
+    ry: torch.Tensor
+    edge: torch.Tensor
+    bary: tuple[torch.Tensor, torch.Tensor, torch.Tensor]
+
+
+def _block(buf: torch.Tensor, start: int, length: int, runs: int) -> torch.Tensor:
+    """The (L, runs) view of a block's slice of a P-sized buffer."""
+    return buf[start : start + length * runs].view(length, runs)
+
+
+def _closest_edge(r: torch.Tensor, px: torch.Tensor) -> _ClosestEdge:
+    """Closest edge of each pair of a block, from its per-run rows ``r``.
+
+    With p the pixel centre and edge k from corner k to k + 1:
     ``t_k = clamp(<p - v_k, e_k> / |e_k|^2, 0, 1)``, ``r_k = p - v_k - t_k e_k``,
     ``d2 = min_k |r_k|^2``, barycentric of corner k + 2 = ``cross(e_k, p - v_k) /
-    (2A)``. SoftRas terms with ``y = d2 / sigma``, ``e = exp(-y)``:
-    ``log(1 - D) = -log(1 + e) - [inside] y`` and ``delta D = [inside] - e/(1+e)``,
-    exact for both signs. Outside pairs beyond the cut-off get 0 (dropped).
+    (2A)``.
+
+    Args:
+        r: (C, runs) float, the block's columns of :func:`_run_table`'s ``rt``.
+        px: (L, runs) float, x of the pixel centres.
     """
-    dev = table.device
-    rt, pix0, face, nc, blocks = _run_table(sp, table, nf, height, width)
+    bary = [None, None, None]
+    for k in range(3):
+        vx, ex, ey, apy, a_, b_, c_, d_ = r[1 + 8 * k : 9 + 8 * k]
+        apx = px - vx
+        tk = torch.addcmul(b_, apx, a_).clamp_(0.0, 1.0)
+        rxk = torch.addcmul(apx, tk, ex, value=-1.0)
+        ryk = torch.addcmul(apy, tk, ey, value=-1.0)
+        d2k = (rxk * rxk).addcmul_(ryk, ryk)
+        bary[(k + 2) % 3] = torch.addcmul(c_, apx, d_, value=-1.0)
+        if k == 0:
+            d2, t, rx, ry = d2k, tk, rxk, ryk
+            edge = torch.zeros_like(px)
+        else:
+            # Float masks and lerp: much faster than boolean ``where`` on CPU.
+            closer = torch.lt(d2k, d2, out=torch.empty_like(px))
+            d2 = torch.minimum(d2, d2k)
+            t = torch.lerp(t, tk, closer)
+            rx = torch.lerp(rx, rxk, closer)
+            ry = torch.lerp(ry, ryk, closer)
+            edge.addcmul_(closer, k - edge)
+    return _ClosestEdge(d2, t, rx, ry, edge, tuple(bary))
+
+
+def _store_coverage(out, at, ce, r, pad_idx, neg_inv_sigma, cut2) -> torch.Tensor:
+    """Write one block's silhouette terms into ``out`` (a :class:`_CoverageTerms`).
+
+    SoftRas terms with ``y = d2 / sigma``, ``e = exp(-y)``: ``log(1 - D) =
+    -log(1 + e) - [inside] y`` and ``delta D = [inside] - e/(1+e)``, exact for
+    both signs. Outside pairs beyond the cut-off get 0 (dropped).
+
+    Args:
+        out: the P-sized buffers; ``pix`` and ``kedge`` are not written here.
+        at: offset of the block in them.
+        ce: the block's :class:`_ClosestEdge`.
+        r: (C, runs) float, the block's per-run rows.
+        pad_idx: (L, 1) float slot indices when the block mixes run lengths (its
+            shorter runs are padded), else None.
+        neg_inv_sigma: ``-1 / sigma``.
+        cut2: squared cut-off radius.
+
+    Returns:
+        (L, runs) float, 1 for the pairs kept, 0 for dropped ones and padding.
+    """
+    length, runs = ce.d2.shape
+    wmin = torch.minimum(torch.minimum(ce.bary[0], ce.bary[1]), ce.bary[2])
+    ins = torch.gt(wmin, 0.0, out=torch.empty_like(ce.d2))  # strictly inside
+    far = torch.ge(ce.d2, cut2, out=torch.empty_like(ce.d2))
+    keep = 1.0 - far + far * ins  # 0 for outside pairs beyond the cut-off
+    if pad_idx is not None:  # slots past the end of shorter runs
+        keep.mul_(torch.lt(pad_idx, r[-1], out=torch.empty_like(ce.d2)))
+    ex_ = torch.exp(ce.d2 * neg_inv_sigma)
+    one_pe = ex_ + 1.0
+    torch.mul(
+        (torch.log(one_pe).addcmul_(ins, ce.d2, value=-neg_inv_sigma)).neg_(),
+        keep,
+        out=_block(out.logq, at, length, runs),
+    )
+    torch.mul(ins - ex_ / one_pe, keep, out=_block(out.sD, at, length, runs))
+    _block(out.t, at, length, runs).copy_(ce.t)
+    _block(out.rx, at, length, runs).copy_(ce.rx)
+    _block(out.ry, at, length, runs).copy_(ce.ry)
+    return keep
+
+
+def _store_depths(out, at, face, ce, keep, r, call) -> None:
+    """Write one block's colour inputs into ``out`` (a :class:`_DepthCandidates`).
+
+    z is interpolated with the clipped barycentrics; pairs dropped, on degenerate
+    faces or outside [znear, zfar] get ``zbar = -1e30``: never the maximum, never
+    selected.
+
+    Args:
+        out: the P-sized buffers.
+        at: offset of the block in them.
+        face: (runs,) long, batched face of each run.
+        ce: the block's :class:`_ClosestEdge`.
+        keep: (L, runs) float, from :func:`_store_coverage`.
+        r: (C, runs) float, the block's per-run rows (corner depths at 25-27).
+        call: the call's settings.
+    """
+    length, runs = keep.shape
+    zscale = -1.0 / (call.zfar - call.znear)
+    zshift = call.zfar / (call.zfar - call.znear)
+    _block(out.face, at, length, runs).copy_(face.expand(length, runs))
+    c0, c1, c2 = (b.clamp(0.0, 1.0) for b in ce.bary)
+    den = (c0 + c1).add_(c2).clamp_min_(1e-12)
+    z = (c0 * r[25]).addcmul_(c1, r[26]).addcmul_(c2, r[27]).div_(den)
+    zbar = z.mul_(zscale).add_(zshift)
+    valid = keep * r[-2] * torch.ge(zbar, 0.0, out=torch.empty_like(keep))
+    valid.mul_(torch.le(zbar, 1.0, out=torch.empty_like(keep)))
+    torch.add(zbar, valid - 1.0, alpha=1e30, out=_block(out.zbar, at, length, runs))
+    for k in range(3):
+        _block(out.raw_bary[k], at, length, runs).copy_(ce.bary[k])
+
+
+def _pairs_forward(
+    sp: Spans, table: torch.Tensor, call: _Call, radius: float, with_color: bool
+) -> tuple[_CoverageTerms, _DepthCandidates | None]:
+    """Per-pair coverage terms (and colour depths) into P-sized buffers.
+
+    Args:
+        sp: the scanline runs of the batched faces.
+        table: (16 or 19, M) float, :func:`face_table` (19 rows with colour).
+        call: the call's sizes and settings.
+        radius: the cut-off radius.
+        with_color: also compute the :class:`_DepthCandidates`.
+
+    Returns:
+        The coverage terms, and the depth candidates (None without colour).
+    """
+    dev, dtype = table.device, table.dtype
+    rt, pix0, face, nc, blocks = _run_table(
+        sp, table, call.num_faces, call.height, call.width
+    )
     face3 = face * 3
     P = sum(length * n for length, _, n, _ in blocks)
-    st.pix = torch.empty(P, dtype=torch.long, device=dev)
-    st.kedge = torch.empty(P, dtype=torch.long, device=dev)
-    if st.has_color:
-        st.face = torch.empty(P, dtype=torch.long, device=dev)
-    st.logq, st.sD, st.t, st.rx, st.ry = torch.empty(5, P, dtype=dtype, device=dev)
-    if st.has_color:
-        st.zbar = torch.empty(P, dtype=dtype, device=dev)
-        st.w = torch.empty(3, P, dtype=dtype, device=dev)
-        zscale = -1.0 / (st.zfar - st.znear)
-        zshift = st.zfar / (st.zfar - st.znear)
+    pix = torch.empty(P, dtype=torch.long, device=dev)
+    kedge = torch.empty(P, dtype=torch.long, device=dev)
+    cov = _CoverageTerms(pix, kedge, *torch.empty(5, P, dtype=dtype, device=dev))
+    depth = None
+    if with_color:
+        depth = _DepthCandidates(
+            torch.empty(P, dtype=torch.long, device=dev),
+            torch.empty(P, dtype=dtype, device=dev),
+            torch.empty(3, P, dtype=dtype, device=dev),
+        )
     lmax = max((b[0] for b in blocks), default=1)
-    kf = torch.arange(lmax, dtype=dtype, device=dev)[:, None] * (2.0 / width)  # (L, 1)
-    kl = torch.arange(lmax, device=dev)[:, None]
+    kf = torch.arange(lmax, dtype=dtype, device=dev)[:, None] * (2.0 / call.width)
+    kl = torch.arange(lmax, device=dev)[:, None]  # (L, 1)
     kidx = torch.arange(lmax, dtype=dtype, device=dev)[:, None]
-    neg_inv_sigma, cut2 = -1.0 / st.sigma, radius * radius
+    neg_inv_sigma, cut2 = -1.0 / call.sigma, radius * radius
     s = 0
     for length, r0, nr, padded in blocks:
-        e_ = s + length * nr
-
-        def view(buf, a=s, b=e_, shape=(length, nr)):
-            return buf[a:b].view(shape)  # the block's slice of a P-sized buffer
-
         r = rt[:, r0 : r0 + nr]  # (C, nr), rows broadcast over the block
-        px = r[0] + kf[:length]  # (L, nr)
-        bary = [None, None, None]
-        for k in range(3):
-            vx, ex, ey, apy, a_, b_, c_, d_ = r[1 + 8 * k : 9 + 8 * k]
-            apx = px - vx
-            tk = torch.addcmul(b_, apx, a_).clamp_(0.0, 1.0)
-            rxk = torch.addcmul(apx, tk, ex, value=-1.0)
-            ryk = torch.addcmul(apy, tk, ey, value=-1.0)
-            d2k = (rxk * rxk).addcmul_(ryk, ryk)
-            bary[(k + 2) % 3] = torch.addcmul(c_, apx, d_, value=-1.0)
-            if k == 0:
-                d2, t, rx, ry = d2k, tk, rxk, ryk
-                edge = torch.zeros_like(px)
-            else:
-                # Float masks and lerp: much faster than boolean ``where`` on CPU.
-                closer = torch.lt(d2k, d2, out=torch.empty_like(px))
-                d2 = torch.minimum(d2, d2k)
-                t = torch.lerp(t, tk, closer)
-                rx = torch.lerp(rx, rxk, closer)
-                ry = torch.lerp(ry, ryk, closer)
-                edge.addcmul_(closer, k - edge)
-        wmin = torch.minimum(torch.minimum(bary[0], bary[1]), bary[2])
-        ins = torch.gt(wmin, 0.0, out=torch.empty_like(px))  # strictly inside
-        far = torch.ge(d2, cut2, out=torch.empty_like(px))
-        keep = 1.0 - far + far * ins  # 0 for outside pairs beyond the cut-off
-        if padded:  # slots past the end of shorter runs
-            keep.mul_(torch.lt(kidx[:length], r[-1], out=torch.empty_like(px)))
-        ex_ = torch.exp(d2 * neg_inv_sigma)
-        one_pe = ex_ + 1.0
-        torch.mul(
-            (torch.log(one_pe).addcmul_(ins, d2, value=-neg_inv_sigma)).neg_(),
-            keep,
-            out=view(st.logq),
-        )
-        torch.mul(ins - ex_ / one_pe, keep, out=view(st.sD))
+        ce = _closest_edge(r, r[0] + kf[:length])  # pixel x: (L, nr)
+        pad_idx = kidx[:length] if padded else None
+        keep = _store_coverage(cov, s, ce, r, pad_idx, neg_inv_sigma, cut2)
         k_pix = (
             torch.minimum(kl[:length], nc[r0 : r0 + nr] - 1) if padded else kl[:length]
         )
-        torch.add(pix0[r0 : r0 + nr], k_pix, out=view(st.pix))
-        torch.add(face3[r0 : r0 + nr], edge.long(), out=view(st.kedge))
-        view(st.t).copy_(t)
-        view(st.rx).copy_(rx)
-        view(st.ry).copy_(ry)
-        if st.has_color:
-            view(st.face).copy_(face[r0 : r0 + nr].expand(length, nr))
-            c0, c1, c2 = (b.clamp(0.0, 1.0) for b in bary)
-            den = (c0 + c1).add_(c2).clamp_min_(1e-12)
-            z = (c0 * r[25]).addcmul_(c1, r[26]).addcmul_(c2, r[27]).div_(den)
-            zbar = z.mul_(zscale).add_(zshift)
-            valid = keep * r[-2] * torch.ge(zbar, 0.0, out=torch.empty_like(px))
-            valid.mul_(torch.le(zbar, 1.0, out=torch.empty_like(px)))
-            # Invalid pairs get zbar = -1e30: never the max, never selected.
-            torch.add(zbar, valid - 1.0, alpha=1e30, out=view(st.zbar))
-            for k in range(3):
-                view(st.w[k]).copy_(bary[k])
-        s = e_
+        torch.add(pix0[r0 : r0 + nr], k_pix, out=_block(pix, s, length, nr))
+        torch.add(face3[r0 : r0 + nr], ce.edge.long(), out=_block(kedge, s, length, nr))
+        if depth is not None:
+            _store_depths(depth, s, face[r0 : r0 + nr], ce, keep, r, call)
+        s += length * nr
+    return cov, depth
 
 
 def _clipped_bary(raw: torch.Tensor) -> torch.Tensor:
@@ -592,33 +518,248 @@ def _clipped_bary(raw: torch.Tensor) -> torch.Tensor:
     return c / c.sum(0).clamp_min(1e-12)
 
 
-def _color_pairs(st, background, dtype):
-    """Select the (pixel, face) pairs that carry colour weight; Q-sized state."""
-    dev = st.pix.device
-    m = torch.full((st.npix,), st.eps, dtype=dtype, device=dev)
-    m.scatter_reduce_(0, st.pix, st.zbar, "amax")  # SoftRas max, background included
-    st.m = m
+def _select_color_pairs(
+    cov: _CoverageTerms, depth: _DepthCandidates, call: _Call, background
+) -> _ColorPairs:
+    """Select the (pixel, face) pairs that carry colour weight."""
+    dev, dtype = cov.pix.device, cov.sD.dtype
+    m = torch.full((call.npix,), call.eps, dtype=dtype, device=dev)
+    # The SoftRas maximum, background included.
+    m.scatter_reduce_(0, cov.pix, depth.zbar, "amax")
     parts = {k: [] for k in ("q", "pix", "face", "sD", "omD", "E", "w")}
-    for a, b in _chunks(st.pix.shape[0], dev):
-        pix = st.pix[a:b]
-        lz = (st.zbar[a:b] - m.index_select(0, pix)).mul_(1.0 / st.gamma)
+    for a, b in _chunks(cov.pix.shape[0], dev):
+        pix = cov.pix[a:b]
+        lz = (depth.zbar[a:b] - m.index_select(0, pix)).mul_(1.0 / call.gamma)
         sel = torch.gt(lz, -_SOFTMAX_CUTOFF, out=torch.empty_like(lz))  # invalid: -1e30
         idx = torch.nonzero(sel).squeeze(1)
         parts["q"].append(idx + a)
         parts["pix"].append(pix.index_select(0, idx))
-        parts["face"].append(st.face[a:b].index_select(0, idx))
-        parts["sD"].append(st.sD[a:b].index_select(0, idx))
-        parts["omD"].append(torch.exp(st.logq[a:b].index_select(0, idx)))  # 1 - D
+        parts["face"].append(depth.face[a:b].index_select(0, idx))
+        parts["sD"].append(cov.sD[a:b].index_select(0, idx))
+        parts["omD"].append(torch.exp(cov.logq[a:b].index_select(0, idx)))  # 1 - D
         parts["E"].append(torch.exp(lz.index_select(0, idx)))
-        parts["w"].append(st.w[:, a:b].index_select(1, idx))
+        parts["w"].append(depth.raw_bary[:, a:b].index_select(1, idx))
     cat = {k: torch.cat(v, dim=-1) for k, v in parts.items()}
-    st.q, st.pix_q, st.face_q = cat["q"], cat["pix"], cat["face"]
-    hw = st.height * st.width
+    hw = call.height * call.width
+    pix_q = cat["pix"]
     # Flat index of channel 0 of the pixel in an (N, 3, H, W) image.
-    st.pixn_q = st.pix_q + torch.div(st.pix_q, hw, rounding_mode="floor") * (2 * hw)
-    st.sD_q, st.omD_q, st.E_q, st.raw_bary_q = cat["sD"], cat["omD"], cat["E"], cat["w"]
-    st.background = torch.as_tensor(background, dtype=dtype, device=dev)
-    del st.zbar, st.w, st.face
+    pixn_q = pix_q + torch.div(pix_q, hw, rounding_mode="floor") * (2 * hw)
+    return _ColorPairs(
+        cat["q"],
+        pix_q,
+        pixn_q,
+        cat["face"],
+        cat["sD"],
+        cat["omD"],
+        cat["E"],
+        cat["w"],
+        zmax=m,
+        background=torch.as_tensor(background, dtype=dtype, device=dev),
+    )
+
+
+def _forward_pairs(
+    face_verts: torch.Tensor, call: _Call, dist_eps: float, background, with_color
+) -> _ForwardPairs:
+    """Enumerate the pairs and compute their terms (no autograd).
+
+    Args:
+        face_verts: (M, 3, 3) float, detached batched faces.
+        call: the call's sizes and settings.
+        dist_eps: coverage cut-off.
+        background: background colour.
+        with_color: also select the colour pairs.
+    """
+    radius = cutoff_radius(call.sigma, dist_eps)
+    sp = scanline_spans(face_verts[..., :2], call.height, call.width, radius)
+    table = face_table(face_verts, with_z=with_color)  # (C, M)
+    coverage, depth = _pairs_forward(sp, table, call, radius, with_color)
+    del sp
+    color = None
+    if with_color:
+        color = _select_color_pairs(coverage, depth, call, background)
+    return _ForwardPairs(call, table, coverage, color)
+
+
+def _blend_colors(call: _Call, col: _ColorPairs, colors: torch.Tensor):
+    """SoftRas colour softmax over the colour pairs.
+
+    Returns:
+        rgb (N, 3, H, W), the normaliser Z (N H W,) and the weights e (Q,).
+    """
+    n, hw = call.batch, call.height * call.width
+    e = col.sD.abs().mul_(col.E)  # (Q,) softmax weights D E
+    bg = torch.exp((call.eps - col.zmax) / call.gamma)  # (npix,) background weight
+    Z = bg.scatter_add(0, col.pix, e)
+    num = bg.view(n, 1, hw) * col.background.view(1, 3, 1)  # (N, 3, HW)
+    flat = num.view(-1)
+    for c in range(3):  # channel c of pixel p is at pixn + c HW
+        flat[c * hw :].scatter_add_(0, col.pixn, e * colors[c])
+    rgb = num.div_(Z.view(n, 1, hw))
+    return rgb.view(n, 3, call.height, call.width), Z, e
+
+
+class _SoftAggregate(torch.autograd.Function):
+    """(face verts, colours of the colour pairs) -> (alpha, rgb), analytic backward.
+
+    The per-pair quantities are computed without autograd by ``soft_rasterize``
+    and handed over as a :class:`_ForwardPairs`; the tensor inputs are there for
+    autograd only. ``colors`` is (3, Q); ``rgb`` comes out as (N, 3, H, W).
+    """
+
+    @staticmethod
+    def forward(ctx, face_verts, colors, pairs):
+        cov, col = pairs.coverage, pairs.color
+        S = _scatter(pairs.call.npix, cov.pix, cov.logq)  # sum of log(1 - D) per pixel
+        alpha = -torch.expm1(S)
+        ctx.pairs = pairs
+        ctx.set_materialize_grads(False)  # an unused output skips its backward
+        if col is None:
+            rgb = alpha.new_zeros(0)
+            ctx.mark_non_differentiable(rgb)
+            ctx.blend = _Blend(S, None, None, colors)
+            return alpha, rgb
+        rgb, Z, e = _blend_colors(pairs.call, col, colors)
+        ctx.save_for_backward(rgb)  # version check: backward needs it unmodified
+        ctx.blend = _Blend(S, Z, e, colors)
+        return alpha, rgb
+
+    @staticmethod
+    @torch.autograd.function.once_differentiable
+    def backward(ctx, g_alpha, g_rgb):
+        pairs, blend = ctx.pairs, ctx.blend
+        cov, col = pairs.coverage, pairs.color
+        rgb_flat = ctx.saved_tensors[0].reshape(-1) if col is not None else None
+        M = pairs.call.num_batched_faces
+        dev, dtype = cov.sD.device, cov.sD.dtype
+        g_face = torch.zeros(9, M, dtype=dtype, device=dev)  # [3 i + c, m]
+        g_color, g_d2_color = None, None
+        if col is not None and g_rgb is not None and col.q.numel() > 0:
+            g_flat = g_rgb.contiguous().view(-1)
+            g_color = torch.empty_like(blend.colors)
+            g_d2_color = torch.zeros(cov.pix.shape[0], dtype=dtype, device=dev)
+            for a, b in _chunks(col.q.shape[0], dev):
+                grads = (g_face, g_color, g_d2_color)
+                _color_backward(pairs, blend, rgb_flat, g_flat, a, b, *grads)
+        # Accumulators per edge slot (face, k) of the distance gradient, as
+        # sum g (1 - t) r (x, y) and sum g t r (x, y); see _edge_grad.
+        acc = torch.zeros(4, 3 * M, dtype=dtype, device=dev)
+        # alpha = 1 - exp(S), S = sum log(1 - D): dalpha/dd2 = exp(S) delta D / sigma.
+        if g_alpha is not None:
+            g_pix = g_alpha.reshape(-1) * torch.exp(blend.S) * (1.0 / pairs.call.sigma)
+        for a, b in _chunks(cov.pix.shape[0], dev):
+            if g_alpha is not None:
+                g_d2 = g_pix.index_select(0, cov.pix[a:b]).mul_(cov.sD[a:b])
+                if g_d2_color is not None:
+                    g_d2.add_(g_d2_color[a:b])
+            elif g_d2_color is not None:
+                g_d2 = g_d2_color[a:b]
+            else:
+                break
+            _edge_grad(acc, g_d2, cov.rx[a:b], cov.ry[a:b], cov.t[a:b], cov.kedge[a:b])
+        acc = acc.view(4, M, 3)
+        # Vertex k gets the (1 - t) part of edge k and the t part of edge k - 1.
+        g_face[0::3] += (acc[0] + acc[2].roll(1, dims=1)).T
+        g_face[1::3] += (acc[1] + acc[3].roll(1, dims=1)).T
+        return g_face.T.reshape(M, 3, 3), g_color, None
+
+
+def _edge_grad(acc, g_d2, rx, ry, t, kedge):
+    """Accumulate dL/dd2 into the edge-slot accumulators (envelope theorem).
+
+    Only the closest point on the closest edge moves d2: with r = p - q,
+    dd2/dv_k = -2 (1 - t) r and dd2/dv_{k+1} = -2 t r.
+    """
+    w = g_d2 * -2.0
+    gx, gy = w * rx, w.mul_(ry)
+    gxt, gyt = gx * t, gy * t
+    acc[0].scatter_add_(0, kedge, gx.sub_(gxt))
+    acc[1].scatter_add_(0, kedge, gy.sub_(gyt))
+    acc[2].scatter_add_(0, kedge, gxt)
+    acc[3].scatter_add_(0, kedge, gyt)
+
+
+def _color_backward(pairs, blend, rgb_flat, g_flat, a, b, g_face, g_color, g_d2_color):
+    """Gradient of the colour softmax for colour pairs a:b (in place).
+
+    Writes ``g_color[:, a:b]`` and the colour part of dL/dd2 of those pairs into
+    ``g_d2_color`` (indexed by pair), and adds the depth part into ``g_face``.
+    """
+    call, col = pairs.call, pairs.color
+    hw = call.height * call.width
+    pixn = col.pixn[a:b]
+    E, e = col.E[a:b], blend.e[a:b]
+    invZ = 1.0 / blend.Z.index_select(0, col.pix[a:b])
+    h = torch.zeros_like(e)  # dL/de = sum_c gI_c (c_c - I_c) / Z
+    gI = []
+    for c in range(3):
+        g_c = g_flat[c * hw :].index_select(0, pixn)
+        diff = blend.colors[c, a:b] - rgb_flat[c * hw :].index_select(0, pixn)
+        h.addcmul_(g_c, diff)
+        gI.append(g_c)
+    h.mul_(invZ)
+    ez = e * invZ
+    for c in range(3):
+        torch.mul(gI[c], ez, out=g_color[c, a:b])
+    # e = D E: de/dd2 = E delta D (1 - D) / sigma.
+    g_d2 = (h * E).mul_(col.sD[a:b]).mul_(col.omD[a:b]).mul_(1.0 / call.sigma)
+    g_d2_color.index_copy_(0, col.q[a:b], g_d2)  # q is unique
+    gz = (h * e).mul_(-1.0 / (call.gamma * (call.zfar - call.znear)))  # dL/dz
+    _depth_backward(gz, col, a, b, pairs.table, call, g_face)
+
+
+def _depth_backward(gz, col, a, b, table, call, g_face) -> None:
+    """Add dL/dz of colour pairs a:b into the corners of their faces (in place).
+
+    Args:
+        gz: (c,) float, dL/dz of each pair.
+        col: the colour pairs.
+        a: first pair.
+        b: end of the pairs.
+        table: (19, M) float, :func:`face_table` with depths.
+        call: the call's sizes.
+        g_face: (9, M) float, the face-corner gradient ``[3 i + c, m]``.
+    """
+    face, raw = col.face[a:b], col.raw_bary[:, a:b]  # (c,), (3, c)
+    # z = sum_i c_i z_i / s with c = clamp(w, 0, 1), s = sum c.
+    G = table.index_select(1, face)  # (19, c)
+    cl = raw.clamp(0.0, 1.0)
+    s = cl.sum(0).clamp_min_(1e-12)
+    bary = cl.div_(s)
+    zf = G[16:19]
+    z = (bary * zf).sum(0)
+    for i in range(3):
+        g_face[3 * i + 2].scatter_add_(0, face, bary[i] * gz)
+    # dz/dw_i = (z_i - z) / s where 0 < w_i < 1; w_i = N_i / (2A) with
+    # N_i = cross(v_{i+1} - p, v_{i+2} - p) and 2A = sum N_j.
+    inner = torch.gt(raw, 0.0, out=torch.empty_like(raw))
+    inner.mul_(torch.lt(raw, 1.0, out=torch.empty_like(raw)))
+    g_w = (zf - z).mul_(inner).mul_(gz / s)  # (3, c)
+    g_n = (g_w - (g_w * raw).sum(0)).mul_(G[15])
+    rem = col.pix[a:b] % (call.height * call.width)
+    px = (2 * (rem % call.width) + 1).to(raw.dtype) / call.width - 1.0
+    py = (2 * torch.div(rem, call.width, rounding_mode="floor") + 1).to(raw.dtype)
+    py = py / call.height - 1.0
+    qx, qy = G[0:3] - px, G[3:6] - py  # corners relative to p
+    for k in range(3):
+        prev, nxt = (k - 1) % 3, (k + 1) % 3
+        # dN_prev/dv_k = (qy_{k+1}, -qx_{k+1}); dN_next/dv_k = (-qy_{k-1}, qx_{k-1}).
+        gx = g_n[prev] * qy[nxt] - g_n[nxt] * qy[prev]
+        gy = g_n[nxt] * qx[prev] - g_n[prev] * qx[nxt]
+        g_face[3 * k].scatter_add_(0, face, gx)
+        g_face[3 * k + 1].scatter_add_(0, face, gy)
+
+
+def _check_settings(sigma, gamma, dist_eps, znear, zfar, dtype) -> None:
+    if not (sigma > 0 and gamma > 0 and 0 < dist_eps < 0.5 and zfar > znear):
+        raise ValueError(
+            "soft_rasterize: need sigma > 0, gamma > 0, 0 < dist_eps < 0.5, "
+            "zfar > znear"
+        )
+    if dtype not in (torch.float32, torch.float64):
+        raise ValueError(
+            f"soft_rasterize: verts must be float32 or float64, got {dtype}"
+        )
 
 
 def soft_rasterize(
@@ -666,55 +807,54 @@ def soft_rasterize(
         ValueError: on bad shapes or settings, or ``texture`` without
             ``sphere_verts``.
     """
-    texture = check_inputs("soft_rasterize", verts, faces, face_colors, texture, sphere_verts)
+    texture = check_inputs(
+        "soft_rasterize", verts, faces, face_colors, texture, sphere_verts
+    )
+    _check_settings(sigma, gamma, dist_eps, znear, zfar, verts.dtype)
     n, nf = verts.shape[0], faces.shape[0]
-    if not (sigma > 0 and gamma > 0 and 0 < dist_eps < 0.5 and zfar > znear):
-        raise ValueError(
-            "soft_rasterize: need sigma > 0, gamma > 0, 0 < dist_eps < 0.5, "
-            "zfar > znear"
-        )
-    if verts.dtype not in (torch.float32, torch.float64):
-        raise ValueError(
-            f"soft_rasterize: verts must be float32 or float64, got {verts.dtype}"
-        )
-    height, width = _image_hw(image_size)
-    has_color = face_colors is not None or texture is not None
+    height, width = image_hw(image_size)
+    with_color = face_colors is not None or texture is not None
     device, dtype = verts.device, verts.dtype
     faces = faces.to(device).long()
 
     face_verts = verts[:, faces].reshape(n * nf, 3, 3)  # (M, 3, 3), m = n F + f
-    st = _State()
-    st.sigma, st.gamma, st.eps, st.znear, st.zfar = sigma, gamma, eps, znear, zfar
-    st.has_color, st.num_faces, st.npix = has_color, n * nf, n * height * width
-    st.height, st.width = height, width
+    call = _Call(n, height, width, nf, sigma, gamma, eps, znear, zfar)
     with torch.no_grad():
-        fv = face_verts.detach()
-        radius = cutoff_radius(sigma, dist_eps)
-        sp = _scanline_spans(fv[..., :2], height, width, radius)
-        st.table = _face_table(fv, with_z=has_color)  # (C, M)
-        _pairs_forward(st, sp, st.table, nf, height, width, radius, dtype)
-        del sp
-        if has_color:
-            _color_pairs(st, background, dtype)
-    if has_color:
-        if face_colors is not None:
-            per_face = face_colors.reshape(n * nf, 3).T  # (3, M)
-            colors = per_face.index_select(1, st.face_q)  # (3, Q)
-        else:
-            colors = _sphere_uv_planes(
-                texture,
-                sphere_verts.to(device=device, dtype=dtype)[faces],
-                st.face_q,
-                nf,
-                _clipped_bary(st.raw_bary_q),
-            )
-    else:
+        pairs = _forward_pairs(
+            face_verts.detach(), call, dist_eps, background, with_color
+        )
+    if pairs.color is None:
         colors = face_verts.new_zeros(3, 0)
-    alpha, rgb = _SoftAggregate.apply(face_verts, colors, st)
+    elif face_colors is not None:
+        per_face = face_colors.reshape(n * nf, 3).T  # (3, M)
+        colors = per_face.index_select(1, pairs.color.face)  # (3, Q)
+    else:
+        colors = face_sphere_uv_planes(
+            texture,
+            sphere_verts.to(device=device, dtype=dtype)[faces],
+            pairs.color.face,
+            nf,
+            _clipped_bary(pairs.color.raw_bary),
+        )
+    alpha, rgb = _SoftAggregate.apply(face_verts, colors, pairs)
     alpha = alpha.reshape(n, 1, height, width)
-    if not has_color:
-        rgb = None
-    return RasterOutput(rgb, alpha)
+    return RasterOutput(rgb if with_color else None, alpha)
+
+
+def render_sigma(image_size: int) -> float:
+    """SoftRas sigma giving the official 256 px blur (in pixels) at ``image_size``.
+
+    sigma is in squared NDC units and one pixel is 2 / size NDC, so keeping the
+    cut-off radius ``sqrt(sigma ln(1/eps - 1))`` at the same number of pixels
+    (about 1.2) scales sigma by ``(256 / size)^2``; at 256 px it is the official 1e-5.
+
+    Args:
+        image_size: H = W.
+
+    Returns:
+        sigma.
+    """
+    return OFFICIAL_SIGMA * (OFFICIAL_SIZE / image_size) ** 2
 
 
 class SoftRasterizer(nn.Module):
@@ -747,6 +887,19 @@ class SoftRasterizer(nn.Module):
         self.sigma, self.gamma, self.dist_eps = sigma, gamma, dist_eps
         self.background = tuple(float(c) for c in background)
         self.znear, self.zfar, self.eps = znear, zfar, eps
+
+    @classmethod
+    def for_image_size(cls, image_size: int) -> SoftRasterizer:
+        """The MCMR renderer at ``image_size`` px: the official SoftRas settings.
+
+        sigma comes from :func:`render_sigma` (the official 256 px blur, in
+        pixels), gamma is the official 1e-4. Training renders with these
+        (``MCMRCriterion``'s defaults), and so do evaluation and the benchmarks.
+
+        Args:
+            image_size: H = W.
+        """
+        return cls(image_size, sigma=render_sigma(image_size), gamma=OFFICIAL_GAMMA)
 
     def forward(
         self,
