@@ -8,19 +8,43 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 PIPELINE = ROOT / "pipeline"
 
-# pipeline sub-package -> the pipeline layers it may import (itself included).
+# pipeline module or sub-package -> the pipeline layers it may import (itself included).
+# Every module of pipeline/ must be listed: a new one is placed here on purpose.
+_CORE = {"geometry", "render", "metrics", "losses", "model"}
 ALLOWED = {
+    # plumbing with no project imports
     "config": set(),
     "atomic": set(),
+    "scalars": set(),
+    "meshio": set(),
+    # the library layers
     "geometry": {"geometry"},
     "render": {"geometry", "render"},
     "metrics": {"geometry", "render", "metrics"},
     "losses": {"geometry", "render", "metrics", "losses"},
-    "model": {"config", "geometry", "render", "metrics", "losses", "model"},
+    "model": {"config"} | _CORE,
     "data": {"atomic", "config", "geometry", "render", "data"},
+    "settings": {"atomic", "config", "settings"},
+    "checkpoint": {"atomic", "config", "checkpoint"} | _CORE,
+    # the application modules on top
+    "train": {"atomic", "checkpoint", "config", "data", "meshio", "scalars", "train"}
+    | _CORE,
+    "evaluate": {"config", "data", "evaluate"} | _CORE,
+    "tables": {"config", "scalars", "settings", "tables"},
+    "reports": {"atomic", "config", "reports", "settings", "tables"},
+    "reconstruct": {"atomic", "checkpoint", "data", "meshio", "reconstruct"} | _CORE,
+    "figures": {"atomic", "data", "figures", "meshio", "geometry", "render"},
+    "__main__": {"atomic", "checkpoint", "config", "data", "reconstruct"} | _CORE,
+    "__init__": set(),
 }
 # Third-party imports allowed in the lowest layers (stdlib is always allowed).
-THIRD_PARTY = {"geometry": {"torch"}, "render": {"torch"}}
+THIRD_PARTY = {
+    "geometry": {"torch"},
+    "render": {"torch"},
+    "atomic": set(),
+    "config": {"yaml"},
+    "meshio": {"numpy", "torch"},
+}
 FORBIDDEN_EVERYWHERE = {"mlflow", "dvc"}
 
 
@@ -65,7 +89,11 @@ def check_file(path: Path, layer: str, names: list[str]) -> list[str]:
 def test_pipeline_respects_layers():
     errors = []
     for path in sorted(PIPELINE.rglob("*.py")):
-        errors += check_file(path, _layer(path), _imports(path))
+        layer = _layer(path)
+        if layer not in ALLOWED:
+            errors.append(f"{path}: module {layer!r} has no place in ALLOWED")
+            continue
+        errors += check_file(path, layer, _imports(path))
     assert not errors, "\n".join(errors)
 
 
