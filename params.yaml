@@ -48,7 +48,6 @@ data:
     cub_annotations: null    # .../UCMR_CUB_data/cub
     pascal_root: null        # .../PASCAL3D+_release1.1
     pascal_masks: null       # segmenter outputs: <dir>/<source>/...
-    maskrcnn_weights: null   # optional torchvision Mask R-CNN weights to generate masks
     # Pascal3D+ ground-truth masks, per object before the segmenter's (official order
     # VOC > SBD > CMR; the test split takes only these). null = source not used.
     voc_root: null           # .../VOC2012 (SegmentationObject/, SegmentationClass/)

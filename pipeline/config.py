@@ -52,7 +52,6 @@ class RealDataParams:
     cub_annotations: Optional[str] = None  # .../UCMR_CUB_data/cub
     pascal_root: Optional[str] = None  # .../PASCAL3D+_release1.1
     pascal_masks: Optional[str] = None  # folder of segmenter outputs per source
-    maskrcnn_weights: Optional[str] = None  # torchvision Mask R-CNN state dict
     # Ground-truth masks, taken before the segmenter's (official precedence VOC > SBD > CMR)
     voc_root: Optional[str] = None  # .../VOC2012 (SegmentationObject, SegmentationClass)
     sbd_root: Optional[str] = None  # SBD .../dataset (inst/*.mat) or masks_hariharan
