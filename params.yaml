@@ -112,43 +112,62 @@ eval:
 # (model.imagenet_weights: null) a `pretrained: true` setting trains from scratch, so a
 # `*_scratch` twin would repeat it exactly: its stage then records that and trains nothing.
 settings:
-  aeroplane_n8:  {dataset: p3d, classes: [aeroplane], meanshapes: 8, masks: maskrcnn,
+  aeroplane_n8:  {dataset: p3d, classes: [aeroplane],
+                  masks: maskrcnn, meanshapes: 8, subdivision: [3, 4], pretrained: true,
                   description: "Table 2 indep., aeroplane, N = 8 CAD sub-types"}
-  car_n10:       {dataset: p3d, classes: [car], meanshapes: 10, masks: maskrcnn,
+  car_n10:       {dataset: p3d, classes: [car],
+                  masks: maskrcnn, meanshapes: 10, subdivision: [3, 4], pretrained: true,
                   description: "Table 2 indep., car, N = 10 CAD sub-types"}
-  aerocar_n2_maskrcnn: {dataset: p3d, classes: [aeroplane, car], meanshapes: 2, masks: maskrcnn,
+  aerocar_n2_maskrcnn: {dataset: p3d, classes: [aeroplane, car],
+                  masks: maskrcnn, meanshapes: 2, subdivision: [3, 4], pretrained: true,
                   description: "Table 2 joint; supp. masks table (Mask R-CNN)"}
-  aerocar_n1:    {dataset: p3d, classes: [aeroplane, car], masks: pointrend, meanshapes: 1,
+  aerocar_n1:    {dataset: p3d, classes: [aeroplane, car],
+                  masks: pointrend, meanshapes: 1, subdivision: [3, 4], pretrained: true,
                   description: "Table 4, 2 classes, 1 meanshape"}
-  aerocar_n2:    {dataset: p3d, classes: [aeroplane, car], masks: pointrend, meanshapes: 2,
+  aerocar_n2:    {dataset: p3d, classes: [aeroplane, car],
+                  masks: pointrend, meanshapes: 2, subdivision: [3, 4], pretrained: true,
                   description: "Table 4, 2 classes, 2 meanshapes; supp. masks (PointRend); supp. pretrain"}
-  aerocar_n2_scratch: {dataset: p3d, classes: [aeroplane, car], masks: pointrend, meanshapes: 2, pretrained: false,
+  aerocar_n2_scratch: {dataset: p3d, classes: [aeroplane, car],
+                  masks: pointrend, meanshapes: 2, subdivision: [3, 4], pretrained: false,
                   description: "supp. pretrain table, no ImageNet pre-training"}
-  auto4_n1:      {dataset: p3d, classes: [bicycle, bus, car, motorbike], masks: pointrend, meanshapes: 1,
+  auto4_n1:      {dataset: p3d, classes: [bicycle, bus, car, motorbike],
+                  masks: pointrend, meanshapes: 1, subdivision: [3, 4], pretrained: true,
                   description: "Table 4, 4 automotive classes, 1 meanshape"}
-  auto4_n4:      {dataset: p3d, classes: [bicycle, bus, car, motorbike], masks: pointrend, meanshapes: 4,
+  auto4_n4:      {dataset: p3d, classes: [bicycle, bus, car, motorbike],
+                  masks: pointrend, meanshapes: 4, subdivision: [3, 4], pretrained: true,
                   description: "Table 4 and Table 5 (3->4); supp. masks (PointRend); supp. pretrain"}
-  auto4_n4_l3:   {dataset: p3d, classes: [bicycle, bus, car, motorbike], masks: pointrend, meanshapes: 4,
-                  subdivision: [3, 3], description: "Table 5, fixed level 3"}
-  auto4_n4_l4:   {dataset: p3d, classes: [bicycle, bus, car, motorbike], masks: pointrend, meanshapes: 4,
-                  subdivision: [4, 4], description: "Table 5, fixed level 4"}
-  auto4_n4_maskrcnn: {dataset: p3d, classes: [bicycle, bus, car, motorbike], meanshapes: 4,
-                  masks: maskrcnn, description: "supp. masks table (Mask R-CNN)"}
-  auto4_n4_scratch: {dataset: p3d, classes: [bicycle, bus, car, motorbike], masks: pointrend, meanshapes: 4,
-                  pretrained: false, description: "supp. pretrain table, no ImageNet pre-training"}
+  auto4_n4_l3:   {dataset: p3d, classes: [bicycle, bus, car, motorbike],
+                  masks: pointrend, meanshapes: 4, subdivision: [3, 3], pretrained: true,
+                  description: "Table 5, fixed level 3"}
+  auto4_n4_l4:   {dataset: p3d, classes: [bicycle, bus, car, motorbike],
+                  masks: pointrend, meanshapes: 4, subdivision: [4, 4], pretrained: true,
+                  description: "Table 5, fixed level 4"}
+  auto4_n4_maskrcnn: {dataset: p3d, classes: [bicycle, bus, car, motorbike],
+                  masks: maskrcnn, meanshapes: 4, subdivision: [3, 4], pretrained: true,
+                  description: "supp. masks table (Mask R-CNN)"}
+  auto4_n4_scratch: {dataset: p3d, classes: [bicycle, bus, car, motorbike],
+                  masks: pointrend, meanshapes: 4, subdivision: [3, 4], pretrained: false,
+                  description: "supp. pretrain table, no ImageNet pre-training"}
   all12_n1:      {dataset: p3d, classes: [aeroplane, bicycle, boat, bottle, bus, car, chair,
-                  diningtable, motorbike, sofa, train, tvmonitor], masks: pointrend, meanshapes: 1,
+                  diningtable, motorbike, sofa, train, tvmonitor],
+                  masks: pointrend, meanshapes: 1, subdivision: [3, 4], pretrained: true,
                   description: "Table 4, 12 classes, 1 meanshape"}
   all12_n12:     {dataset: p3d, classes: [aeroplane, bicycle, boat, bottle, bus, car, chair,
-                  diningtable, motorbike, sofa, train, tvmonitor], masks: pointrend, meanshapes: 12,
+                  diningtable, motorbike, sofa, train, tvmonitor],
+                  masks: pointrend, meanshapes: 12, subdivision: [3, 4], pretrained: true,
                   description: "Table 4, 12 classes, 12 meanshapes"}
-  cub_n1:        {dataset: cub, classes: [bird], meanshapes: 1, masks: gt,
+  cub_n1:        {dataset: cub, classes: [bird],
+                  masks: gt, meanshapes: 1, subdivision: [3, 4], pretrained: true,
                   description: "Table 3 (1 meanshape); supp. CUB meanshape counts"}
-  cub_n10:       {dataset: cub, classes: [bird], meanshapes: 10, masks: gt,
+  cub_n10:       {dataset: cub, classes: [bird],
+                  masks: gt, meanshapes: 10, subdivision: [3, 4], pretrained: true,
                   description: "supp. CUB meanshape counts"}
-  cub_n14:       {dataset: cub, classes: [bird], meanshapes: 14, masks: gt,
+  cub_n14:       {dataset: cub, classes: [bird],
+                  masks: gt, meanshapes: 14, subdivision: [3, 4], pretrained: true,
                   description: "Table 3 (14 meanshapes); supp. CUB counts; supp. CUB pretrain"}
-  cub_n14_scratch: {dataset: cub, classes: [bird], meanshapes: 14, masks: gt, pretrained: false,
+  cub_n14_scratch: {dataset: cub, classes: [bird],
+                  masks: gt, meanshapes: 14, subdivision: [3, 4], pretrained: false,
                   description: "supp. CUB pretrain table, no ImageNet pre-training"}
-  cub_n18:       {dataset: cub, classes: [bird], meanshapes: 18, masks: gt,
+  cub_n18:       {dataset: cub, classes: [bird],
+                  masks: gt, meanshapes: 18, subdivision: [3, 4], pretrained: true,
                   description: "supp. CUB meanshape counts"}

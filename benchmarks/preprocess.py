@@ -19,7 +19,7 @@ from pathlib import Path
 
 import torch
 
-from pipeline.config import SynthParams
+from pipeline.config import load_params
 from pipeline.data.masks import import_masks
 from pipeline.data.preprocess import preprocess
 from pipeline.data.synth import generate_p3d
@@ -30,7 +30,8 @@ def main() -> None:
     ap.add_argument("--per-subtype", type=int, default=3)
     ap.add_argument("--sizes", default="64,256")
     args = ap.parse_args()
-    params = replace(SynthParams(), image_height=375, image_width=500, p3d_per_subtype=args.per_subtype)
+    base = load_params(Path(__file__).resolve().parents[1] / "params.yaml", "cpu").data.synth
+    params = replace(base, image_height=375, image_width=500, p3d_per_subtype=args.per_subtype)
     with tempfile.TemporaryDirectory() as tmp:
         root = Path(tmp)
         generate_p3d(root / "src", params, progress=False)

@@ -4,6 +4,9 @@
 chosen profile's dotted overrides (``profiles.<name>``), then builds the
 dataclasses below; unknown keys and wrong types raise :class:`ParamsError`
 naming the key path, e.g. ``params.yaml: train.epochs: expected int, got str``.
+The dataclasses carry types and validation only: every key, ``null`` ones
+included, must be present in the file (a missing key is an error naming its path),
+so ``params.yaml`` is the one place a value lives.
 """
 
 from __future__ import annotations
@@ -14,7 +17,7 @@ import hashlib
 import json
 import types
 import typing
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal, Optional
 
@@ -33,62 +36,62 @@ class ParamsError(ValueError):
 class SynthParams:
     """The synthetic benchmark (``pipeline/data/synth.py``)."""
 
-    seed: int = 0
-    image_height: int = 192  # source scene images, before cropping
-    image_width: int = 256
-    p3d_per_subtype: int = 24  # instances per Pascal-like CAD sub-type, all splits together
-    cub_per_shape_type: int = 40  # bird instances per has_shape type, all splits together
-    val_fraction: float = 0.1
-    test_fraction: float = 0.2
-    coarse_mask_resolution: int = 28  # the Mask R-CNN-like mask head resolution
-    coarse_boundary_noise: float = 1.5  # pixels of boundary jitter in coarse masks
+    seed: int
+    image_height: int  # source scene images, before cropping
+    image_width: int
+    p3d_per_subtype: int  # instances per Pascal-like CAD sub-type, all splits together
+    cub_per_shape_type: int  # bird instances per has_shape type, all splits together
+    val_fraction: float
+    test_fraction: float
+    coarse_mask_resolution: int  # the Mask R-CNN-like mask head resolution
+    coarse_boundary_noise: float  # pixels of boundary jitter in coarse masks
 
 
 @dataclass(frozen=True)
 class RealDataParams:
     """Local roots of the real datasets (all null on the synthetic default)."""
 
-    cub_images: Optional[str] = None  # .../CUB_200_2011
-    cub_annotations: Optional[str] = None  # .../UCMR_CUB_data/cub
-    pascal_root: Optional[str] = None  # .../PASCAL3D+_release1.1
-    pascal_masks: Optional[str] = None  # folder of segmenter outputs per source
+    cub_images: Optional[str]  # .../CUB_200_2011
+    cub_annotations: Optional[str]  # .../UCMR_CUB_data/cub
+    pascal_root: Optional[str]  # .../PASCAL3D+_release1.1
+    pascal_masks: Optional[str]  # folder of segmenter outputs per source
     # Ground-truth masks, taken before the segmenter's (official precedence VOC > SBD > CMR)
-    voc_root: Optional[str] = None  # .../VOC2012 (SegmentationObject, SegmentationClass)
-    sbd_root: Optional[str] = None  # SBD .../dataset (inst/*.mat) or masks_hariharan
-    cmr_masks: Optional[str] = None  # folder of CMR's <class>.mat polygons
+    voc_root: Optional[str]  # .../VOC2012 (SegmentationObject, SegmentationClass)
+    sbd_root: Optional[str]  # SBD .../dataset (inst/*.mat) or masks_hariharan
+    cmr_masks: Optional[str]  # folder of CMR's <class>.mat polygons
 
 
 @dataclass(frozen=True)
 class DataParams:
     """Which data feed the pipeline and how bad records are handled."""
 
-    source: Literal["synthetic", "real"] = "synthetic"
-    on_bad_record: Literal["error", "skip"] = "error"
-    synth: SynthParams = field(default_factory=SynthParams)
-    real: RealDataParams = field(default_factory=RealDataParams)
+    source: Literal["synthetic", "real"]
+    on_bad_record: Literal["error", "skip"]
+    synth: SynthParams
+    real: RealDataParams
 
 
 @dataclass(frozen=True)
 class PreprocessParams:
     """Square crops written once as packed arrays."""
 
-    image_size: int = 64
-    pad_factor: float = 0.05  # MCMR perturb_bbox pf (train/val); test uses 0
-    jitter_factor: float = 0.05  # applied at train time by the loader
-    flip_probability: float = 0.5
+    image_size: int
+    pad_factor: float  # MCMR perturb_bbox pf (train/val); test uses 0
+    jitter_factor: float  # applied at train time by the loader
+    flip_probability: float
 
 
 @dataclass(frozen=True)
 class ModelParams:
     """Architecture (supplementary architecture table)."""
 
-    nz_feat: int = 256
-    ico_level: int = 3  # 162 verts / 320 faces
-    texture_size: int = 0  # 0 = the input image size
-    deform_hidden: int = 512
-    deform_dropout: float = 0.2
-    pose_dropout: float = 0.5
-    imagenet_weights: Optional[str] = None  # torchvision resnet18 state dict, local file
+    nz_feat: int
+    ico_level: int  # 162 verts / 320 faces
+    texture_size: int  # 0 = the input image size
+    deform_hidden: int
+    deform_dropout: float
+    pose_dropout: float
+    imagenet_weights: Optional[str]  # torchvision resnet18 state dict, local file
 
 
 @dataclass(frozen=True)
@@ -112,39 +115,39 @@ class LossParams:
 
     p3d: LossWeights
     cub: LossWeights
-    vgg_weights: Optional[str] = None  # lpips VGG16 backbone, local file; null = term off
-    flip_predictions: bool = True  # the official symmetry trick
+    vgg_weights: Optional[str]  # lpips VGG16 backbone, local file; null = term off
+    flip_predictions: bool  # the official symmetry trick
 
 
 @dataclass(frozen=True)
 class TrainParams:
     """Optimisation schedule; the profile scales epochs and data."""
 
-    epochs: int = 10
-    batch_size: int = 16
-    lr: float = 1.0e-4
-    lr_after_subdivision: float = 1.0e-5
-    meanshape_lr_scale: float = 1.0  # LR factor for the meanshapes alone (official: 1)
-    subdivide_at: float = 0.7  # fraction of epochs (paper: 350 / 500)
-    seed: int = 1234
-    deterministic: bool = True
-    num_workers: int = 0
-    log_every_epochs: int = 1
-    artifacts_every_epochs: int = 5
-    amp_bf16: bool = False
-    max_steps_per_epoch: int = 0  # 0 = the whole split
+    epochs: int
+    batch_size: int
+    lr: float
+    lr_after_subdivision: float
+    meanshape_lr_scale: float  # LR factor for the meanshapes alone (official: 1)
+    subdivide_at: float  # fraction of epochs (paper: 350 / 500)
+    seed: int
+    deterministic: bool
+    num_workers: int
+    log_every_epochs: int
+    artifacts_every_epochs: int
+    amp_bf16: bool
+    max_steps_per_epoch: int  # 0 = the whole split
 
 
 @dataclass(frozen=True)
 class EvalParams:
     """Evaluation protocol choices."""
 
-    mask_threshold: float = 0.5
-    voxel_resolution: int = 32
-    global_alignment: bool = False
-    inception_weights: Optional[str] = None  # torchvision inception_v3 state dict
-    latency_repeats: int = 20
-    qualitative_count: int = 6
+    mask_threshold: float
+    voxel_resolution: int
+    global_alignment: bool
+    inception_weights: Optional[str]  # torchvision inception_v3 state dict
+    latency_repeats: int
+    qualitative_count: int
 
 
 @dataclass(frozen=True)
@@ -154,10 +157,10 @@ class Setting:
     dataset: Literal["p3d", "cub"]
     classes: tuple[str, ...]
     meanshapes: int
-    subdivision: tuple[int, ...] = (3, 4)  # start and end level; (3, 3) = fixed
-    masks: Literal["pointrend", "maskrcnn", "gt"] = "pointrend"
-    pretrained: bool = True
-    description: str = ""
+    subdivision: tuple[int, ...]  # start and end level; (3, 3) = fixed
+    masks: Literal["pointrend", "maskrcnn", "gt"]
+    pretrained: bool
+    description: str
 
 
 @dataclass(frozen=True)
@@ -172,7 +175,7 @@ class Params:
     train: TrainParams
     eval: EvalParams
     settings: dict[str, Setting]
-    profiles: dict[str, dict[str, Any]] = field(default_factory=dict)
+    profiles: dict[str, dict[str, Any]]
 
     def setting(self, name: str) -> Setting:
         """The named setting, or a ``KeyError`` listing the known names."""
@@ -280,10 +283,9 @@ def _build(cls: type, raw: dict, path: str, src: str) -> Any:
     kwargs = {}
     for f in dataclasses.fields(cls):
         where = f"{path}.{f.name}" if path else f.name
-        if f.name in raw:
-            kwargs[f.name] = _convert(raw[f.name], hints[f.name], where, src)
-        elif f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:
+        if f.name not in raw:  # null values are written out, never left to a default
             raise ParamsError(f"{src}: {where}: missing required key")
+        kwargs[f.name] = _convert(raw[f.name], hints[f.name], where, src)
     return cls(**kwargs)
 
 
@@ -330,10 +332,13 @@ def load_params(path: str | Path = "params.yaml", profile: str | None = None) ->
 
 def params_from_dict(raw: dict, profile: str | None = None, src: str = "params") -> Params:
     """Like :func:`load_params`, from an already-parsed mapping."""
-    profiles = raw.get("profiles", {}) or {}
+    for key in ("profile", "profiles"):
+        if key not in raw:
+            raise ParamsError(f"{src}: {key}: missing required key")
+    profiles = raw["profiles"]
     if not isinstance(profiles, dict):
         raise ParamsError(f"{src}: profiles: expected a mapping")
-    name = profile or raw.get("profile", "cpu")
+    name = profile or raw["profile"]
     if name not in PROFILES:
         raise ParamsError(f"{src}: profile: expected one of {list(PROFILES)}, got {name!r}")
     for pname, overrides in sorted(profiles.items(), key=lambda kv: kv[0] != name):
@@ -348,12 +353,9 @@ def params_from_dict(raw: dict, profile: str | None = None, src: str = "params")
         trial = apply_overrides(raw, overrides, src, pname)
         trial["profile"] = pname
         _check_settings_and_build(trial, f"{src} (profile {pname})")
-    for sname, entry in (raw.get("settings") or {}).items():
-        for key in ("dataset", "masks"):
-            if isinstance(entry, dict) and key not in entry:
-                # dvc.yaml's foreach reads these from the raw file, without the defaults
-                raise ParamsError(f"{src}: settings.{sname}.{key}: required (dvc.yaml reads it)")
-    resolved = apply_overrides(raw, profiles.get(name, {}) or {}, src, name)
+    if name not in profiles:
+        raise ParamsError(f"{src}: profiles.{name}: missing required key")
+    resolved = apply_overrides(raw, profiles[name], src, name)
     resolved["profile"] = name
     return _check_settings_and_build(resolved, src)
 
@@ -363,7 +365,12 @@ _SECTIONS = ("data", "preprocess", "model", "loss", "train", "eval")
 
 def _check_settings_and_build(raw: dict, src: str) -> Params:
     params = _build(Params, raw, "", src)
-    for name, s in params.settings.items():
+    _check_settings(params.settings, src)
+    return params
+
+
+def _check_settings(settings: dict[str, Setting], src: str) -> None:
+    for name, s in settings.items():
         if s.meanshapes < 1:
             raise ParamsError(f"{src}: settings.{name}.meanshapes: must be >= 1")
         if len(s.subdivision) != 2 or not (3 <= s.subdivision[0] <= s.subdivision[1] <= 5):
@@ -372,20 +379,3 @@ def _check_settings_and_build(raw: dict, src: str) -> Params:
             )
         if not s.classes:
             raise ParamsError(f"{src}: settings.{name}.classes: empty")
-    return params
-
-
-def dataclass_keys(cls: type = Params, prefix: str = "") -> set[str]:
-    """All dotted keys the schema accepts (for checking dvc.yaml ``params:`` lists)."""
-    keys: set[str] = set()
-    hints = typing.get_type_hints(cls)
-    for f in dataclasses.fields(cls):
-        key = f"{prefix}{f.name}"
-        keys.add(key)
-        tp = hints[f.name]
-        inner = [a for a in typing.get_args(tp) if dataclasses.is_dataclass(a)]
-        if dataclasses.is_dataclass(tp):
-            keys |= dataclass_keys(tp, key + ".")
-        elif inner:
-            keys |= dataclass_keys(inner[0], key + ".")
-    return keys

@@ -11,6 +11,7 @@ import math
 import os
 import signal
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
@@ -21,8 +22,9 @@ import torch
 
 torch.set_num_threads(1)
 
-from pipeline.config import LossParams, LossWeights, ModelParams, Setting, TrainParams
+from pipeline.config import LossWeights, Setting
 from pipeline.geometry.quaternion import quaternion_from_euler
+from tests.conftest import repo_params
 
 SIZE = 64
 WEIGHTS = LossWeights(
@@ -110,7 +112,10 @@ def run(
     """One tiny fit() call; returns the TrainResult."""
     from pipeline.train import fit
 
-    tp = TrainParams(
+    tp = replace(
+        repo_params().train,
+        lr=1e-4,  # test_train reads these two back from history.json
+        lr_after_subdivision=1e-5,
         epochs=epochs,
         batch_size=batch_size,
         max_steps_per_epoch=steps,
@@ -123,14 +128,17 @@ def run(
         classes=("car",),
         meanshapes=meanshapes,
         subdivision=tuple(subdivision),
+        masks="pointrend",
+        pretrained=True,
+        description="a tiny test run",
     )
     return fit(
         FakeCrops(n_train, kill=kill, bad=bad),
         FakeCrops(2, seed=1),
         setting,
-        ModelParams(),
+        repo_params().model,
         WEIGHTS,
-        LossParams(p3d=WEIGHTS, cub=WEIGHTS),
+        replace(repo_params().loss, p3d=WEIGHTS, cub=WEIGHTS),
         tp,
         SIZE,
         out_dir,

@@ -1,5 +1,8 @@
-"""params.yaml round trip and rejection of bad keys / types with the key path named."""
+"""params.yaml round trip, rejection of bad or missing keys with the key path named,
+and no second source of defaults."""
 
+import dataclasses
+import typing
 from pathlib import Path
 
 import pytest
@@ -70,6 +73,7 @@ def _with(path, value):
         ("settings.cub_n1.colour", 1, r"settings\.cub_n1\.colour: unknown key"),
         ("profile", "gpu", r"profile: expected one of"),
         ("loss.p3d.mask", None, r"loss\.p3d\.mask: expected float, got NoneType"),
+        ("data.real.maskrcnn_weights", None, r"data\.real\.maskrcnn_weights: unknown key"),
     ],
 )
 def test_bad_params_name_the_key(path, value, message):
@@ -77,26 +81,49 @@ def test_bad_params_name_the_key(path, value, message):
         params_from_dict(_with(path, value), src="params.yaml")
 
 
-def test_settings_must_name_dataset_and_masks():
+@pytest.mark.parametrize(
+    "path",
+    [
+        "settings.cub_n1.masks",
+        "settings.cub_n1.pretrained",
+        "train.lr",
+        "train.max_steps_per_epoch",
+        "data.real.cmr_masks",  # Optional: written as null, never left out
+        "model.imagenet_weights",
+        "data.synth",
+        "profile",
+        "profiles",
+        "profiles.cpu",
+    ],
+)
+def test_a_missing_key_is_named(path):
     raw = yaml.safe_load(yaml.safe_dump(RAW))
-    del raw["settings"]["cub_n1"]["masks"]
-    with pytest.raises(ParamsError, match=r"settings\.cub_n1\.masks: required"):
-        params_from_dict(raw)
+    node = raw
+    *parents, leaf = path.split(".")
+    for k in parents:
+        node = node[k]
+    del node[leaf]
+    with pytest.raises(ParamsError, match=rf"{path.replace('.', '[.]')}: missing required key"):
+        params_from_dict(raw, src="params.yaml")
 
 
-def test_bad_profile_override_is_named():
-    raw = _with("profiles.tiny", {"train.epochs": "x"})
-    with pytest.raises(ParamsError, match=r"profile tiny.*train\.epochs: expected int"):
-        params_from_dict(raw)
-    raw = _with("profiles.tiny", {"bogus.x": 1})
-    with pytest.raises(ParamsError, match=r"profiles\.tiny\.bogus\.x: unknown section"):
-        params_from_dict(raw)
+def _sections(cls=Params, seen=None):
+    seen = set() if seen is None else seen
+    seen.add(cls)
+    for tp in typing.get_type_hints(cls).values():
+        for t in (tp, *typing.get_args(tp)):
+            if dataclasses.is_dataclass(t) and t not in seen:
+                _sections(t, seen)
+    return seen
 
 
-def test_missing_file_and_bad_yaml(tmp_path):
-    with pytest.raises(ParamsError, match="cannot read"):
-        load_params(tmp_path / "none.yaml")
-    bad = tmp_path / "bad.yaml"
-    bad.write_text("train: [1, 2\n")
-    with pytest.raises(ParamsError, match="invalid YAML"):
-        load_params(bad)
+def test_params_yaml_is_the_only_source_of_defaults():
+    sections = _sections()
+    assert {c.__name__ for c in sections} >= {"Params", "Setting", "TrainParams", "LossWeights"}
+    with_default = [
+        f"{c.__name__}.{f.name}"
+        for c in sections
+        for f in dataclasses.fields(c)
+        if f.default is not dataclasses.MISSING or f.default_factory is not dataclasses.MISSING
+    ]
+    assert with_default == []

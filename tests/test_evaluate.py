@@ -6,7 +6,6 @@ import numpy as np
 import pytest
 import torch
 
-from pipeline.config import EvalParams, SynthParams
 from pipeline.data.loader import CropDataset
 from pipeline.data.masks import import_masks
 from pipeline.data.preprocess import preprocess
@@ -15,12 +14,14 @@ from pipeline.evaluate import evaluate, forced_meanshape_shapes, measure_perform
 from pipeline.figures import meanshape_figure, qualitative_figure, weights_figure
 from pipeline.geometry import icosphere
 from pipeline.model import MCMR
+from tests.conftest import repo_params
 
 
 @pytest.fixture(scope="module")
 def test_split(tmp_path_factory):
     root = tmp_path_factory.mktemp("eval")
-    sp = SynthParams(image_height=64, image_width=80, p3d_per_subtype=1, test_fraction=1.0, val_fraction=0.0)
+    sp = dataclasses.replace(repo_params().data.synth, image_height=64, image_width=80, p3d_per_subtype=1,
+                             test_fraction=1.0, val_fraction=0.0)
     generate(root / "src", "p3d", sp, progress=False)
     import_masks(root / "src", "pointrend", "png", root / "src" / "masks" / "pointrend", root / "masks")
     preprocess(root / "src", root / "masks", root / "pre", 64, 0.05, progress=False)
@@ -32,7 +33,7 @@ def test_evaluate_reports_every_metric(test_split):
     ds = CropDataset(test_split / "pre", "test", classes)
     assert len(ds) == 18  # one instance per sub-type: 8 + 10
     model = MCMR(num_meanshapes=2, image_size=64, texture_nf=4, deform_hidden=32)
-    params = dataclasses.replace(EvalParams(), latency_repeats=1, qualitative_count=2)
+    params = dataclasses.replace(repo_params().eval, latency_repeats=1, qualitative_count=2)
     res = evaluate(model, ds, test_split / "src", classes, params, measure_perf=False)
     m = res.metrics
     for key in ("mask_iou_pred_cam", "mask_iou_gt_cam", "ssim", "iou3d_surface", "iou3d_solid",
@@ -51,7 +52,7 @@ def test_figures_are_pngs(test_split, tmp_path):
     classes = ["aeroplane", "car"]
     ds = CropDataset(test_split / "pre", "test", classes)
     model = MCMR(num_meanshapes=2, image_size=64, texture_nf=4, deform_hidden=32)
-    params = dataclasses.replace(EvalParams(), qualitative_count=2)
+    params = dataclasses.replace(repo_params().eval, qualitative_count=2)
     figs = evaluate(model, ds, test_split / "src", classes, params, measure_perf=False).figures
     for fn, name in ((meanshape_figure, "m.png"), (weights_figure, "w.png")):
         fn(figs, tmp_path / name, "test")
@@ -96,7 +97,7 @@ def test_evaluate_reports_the_best_mask_fit(test_split):
     classes = ["aeroplane", "car"]
     ds = CropDataset(test_split / "pre", "test", classes)
     model = MCMR(num_meanshapes=2, image_size=64, texture_nf=4, deform_hidden=32)
-    params = dataclasses.replace(EvalParams(), qualitative_count=1)
+    params = dataclasses.replace(repo_params().eval, qualitative_count=1)
     m = evaluate(model, ds, test_split / "src", classes, params, measure_perf=False).metrics
     assert 0.5 <= m["cls_acc_mask_fit"] <= 1.0  # majority mapping: at least the larger class
     assert 0.0 <= m["selection_is_best_fit"] <= 1.0

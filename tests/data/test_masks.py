@@ -4,13 +4,13 @@ inputs, the ground-truth precedence, errors."""
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 
 import numpy as np
 import pytest
 import torch
 from PIL import Image
 
-from pipeline.config import RealDataParams
 from pipeline.data.io import DataError, manifest_frame
 from pipeline.data.masks import (
     apply_bbox_rule,
@@ -27,6 +27,7 @@ from pipeline.data.masks import (
     rasterize_polygons,
     voc_object_mask,
 )
+from tests.conftest import repo_params
 
 torch.set_num_threads(1)
 
@@ -740,21 +741,22 @@ def test_fallback_bad_records_and_arguments(tmp_path):
 
 
 def test_gt_mask_chain_from_params(tmp_path):
-    assert gt_mask_chain(RealDataParams()) == []
+    assert gt_mask_chain(repo_params().data.real) == []
     _, chain, segm, _, _ = _gt_scene(tmp_path)
     voc, sbd, cmr = (str(d) for _, d in chain)
-    got = gt_mask_chain(RealDataParams(cmr_masks=cmr, voc_root=voc))
+    got = gt_mask_chain(replace(repo_params().data.real, cmr_masks=cmr, voc_root=voc))
     assert got == [("voc", chain[0][1]), ("cmr", chain[2][1])]  # VOC > SBD > CMR
-    assert [f for f, _ in gt_mask_chain(RealDataParams(sbd_root=sbd))] == ["hariharan"]
+    got = gt_mask_chain(replace(repo_params().data.real, sbd_root=sbd))
+    assert [f for f, _ in got] == ["hariharan"]
     with pytest.raises(
         DataError, match=r"/missing: field data\.real\.voc_root: folder does not exist"
     ):
-        gt_mask_chain(RealDataParams(voc_root=str(tmp_path / "missing")))
+        gt_mask_chain(replace(repo_params().data.real, voc_root=str(tmp_path / "missing")))
     with pytest.raises(
         DataError, match=r"pointrend: field data\.real\.sbd_root: neither SBD's inst/"
     ):
-        gt_mask_chain(RealDataParams(sbd_root=str(segm)))
+        gt_mask_chain(replace(repo_params().data.real, sbd_root=str(segm)))
     with pytest.raises(
         DataError, match=r"field data\.real\.cmr_masks: no <class>\.mat"
     ):
-        gt_mask_chain(RealDataParams(cmr_masks=str(segm)))
+        gt_mask_chain(replace(repo_params().data.real, cmr_masks=str(segm)))

@@ -11,7 +11,6 @@ import torch
 from PIL import Image
 from pycocotools import mask as mask_utils
 
-from pipeline.config import SynthParams
 from pipeline.data import schema
 from pipeline.data.synth import (
     build_shape,
@@ -26,8 +25,10 @@ from pipeline.data.synth import (
 )
 from pipeline.geometry import flip_camera, pixel_to_ndc, project, quaternion_from_euler
 from pipeline.render import rasterize_exact
+from tests.conftest import repo_params
 
-TINY = SynthParams(
+TINY = replace(
+    repo_params().data.synth,
     seed=3,
     image_height=48,
     image_width=64,
@@ -178,7 +179,7 @@ def test_manifest_camera_reprojects_gt_mesh_onto_mask(collections):
 
 
 def test_flip_camera_matches_flipped_render_of_symmetric_shape():
-    g = next(g for g in groups("p3d", SynthParams()) if g.category == "car")
+    g = next(g for g in groups("p3d", repo_params().data.synth) if g.category == "car")
     sh = build_shape(g, np.random.default_rng(0))
     verts = torch.as_tensor(sh.verts, dtype=torch.float32)[None]
     faces = torch.as_tensor(sh.faces)

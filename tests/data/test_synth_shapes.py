@@ -4,7 +4,6 @@ import numpy as np
 import pytest
 import trimesh
 
-from pipeline.config import SynthParams
 from pipeline.data import schema
 from pipeline.data.synth import build_shape, groups, instance_rng
 from pipeline.data.synth_birds import build_bird
@@ -21,6 +20,7 @@ from pipeline.data.synth_parts import (
     voxel_centers,
 )
 from pipeline.data.synth_shapes import P3D_SUBTYPE_NAMES, build_p3d
+from tests.conftest import repo_params
 
 
 def _grid_points(res=32):
@@ -95,7 +95,7 @@ def test_every_subtype_has_a_name_and_builds():
 
 
 def test_shapes_are_normalised_symmetric_and_topology_fixed_per_subtype():
-    params = SynthParams()
+    params = repo_params().data.synth
     for family in ("p3d", "cub"):
         for g in groups(family, params):
             shapes = [
@@ -122,7 +122,7 @@ def test_shapes_are_normalised_symmetric_and_topology_fixed_per_subtype():
 
 def test_canonical_frame_is_y_down_front_minus_z():
     # a car: wheels (tyres) at the bottom = largest y; the headlights at the front (-z)
-    g = next(g for g in groups("p3d", SynthParams()) if g.category == "car")
+    g = next(g for g in groups("p3d", repo_params().data.synth) if g.category == "car")
     sh = build_shape(g, np.random.default_rng(1))
     tyre = sh.verts[np.unique(sh.faces[sh.face_slot == "tyre"])]
     light = sh.verts[np.unique(sh.faces[sh.face_slot == "light"])]
@@ -132,7 +132,7 @@ def test_canonical_frame_is_y_down_front_minus_z():
     )  # y down: ground contact has max y
     assert light[:, 2].mean() < 0 < tail[:, 2].mean()
     # a bird: feet at max y, beak toward -z
-    bird = build_shape(groups("cub", SynthParams())[0], np.random.default_rng(2))
+    bird = build_shape(groups("cub", repo_params().data.synth)[0], np.random.default_rng(2))
     beak = bird.verts[np.unique(bird.faces[bird.face_slot == "beak"])]
     legs = bird.verts[np.unique(bird.faces[bird.face_slot == "leg"])]
     assert beak[:, 2].mean() < 0 and legs[:, 1].mean() > 0.2
