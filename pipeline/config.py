@@ -24,6 +24,8 @@ from typing import Any, Literal, Optional
 import yaml
 
 PROFILES = ("tiny", "cpu", "paper")
+# The dataset families and mask sources a setting may name (one place; tests check
+# dvc.yaml's foreach lists and the per-dataset loss weights against these).
 DATASETS = ("p3d", "cub")
 MASK_SOURCES = ("pointrend", "maskrcnn", "gt")
 
@@ -154,11 +156,11 @@ class EvalParams:
 class Setting:
     """One training setting = one row (or several) of the paper's tables."""
 
-    dataset: Literal["p3d", "cub"]
+    dataset: str  # one of DATASETS
     classes: tuple[str, ...]
     meanshapes: int
     subdivision: tuple[int, ...]  # start and end level; (3, 3) = fixed
-    masks: Literal["pointrend", "maskrcnn", "gt"]
+    masks: str  # one of MASK_SOURCES
     pretrained: bool
     description: str
 
@@ -184,7 +186,9 @@ class Params:
         return self.settings[name]
 
     def loss_weights(self, dataset: str) -> LossWeights:
-        """Loss weights of a dataset family (``p3d`` or ``cub``)."""
+        """Loss weights of a dataset family (one of :data:`DATASETS`)."""
+        if dataset not in DATASETS:
+            raise KeyError(f"unknown dataset {dataset!r}; known: {list(DATASETS)}")
         return getattr(self.loss, dataset)
 
     def to_dict(self) -> dict[str, Any]:
@@ -371,6 +375,12 @@ def _check_settings_and_build(raw: dict, src: str) -> Params:
 
 def _check_settings(settings: dict[str, Setting], src: str) -> None:
     for name, s in settings.items():
+        for key, allowed in (("dataset", DATASETS), ("masks", MASK_SOURCES)):
+            if getattr(s, key) not in allowed:
+                raise ParamsError(
+                    f"{src}: settings.{name}.{key}: expected one of {list(allowed)}, "
+                    f"got {getattr(s, key)!r}"
+                )
         if s.meanshapes < 1:
             raise ParamsError(f"{src}: settings.{name}.meanshapes: must be >= 1")
         if len(s.subdivision) != 2 or not (3 <= s.subdivision[0] <= s.subdivision[1] <= 5):

@@ -8,8 +8,10 @@ from pathlib import Path
 import pytest
 import yaml
 
+from pipeline import config
 from pipeline.config import (
     DATASETS,
+    MASK_SOURCES,
     ParamsError,
     Params,
     load_params,
@@ -73,6 +75,8 @@ def _with(path, value):
         ("settings.cub_n1.colour", 1, r"settings\.cub_n1\.colour: unknown key"),
         ("profile", "gpu", r"profile: expected one of"),
         ("loss.p3d.mask", None, r"loss\.p3d\.mask: expected float, got NoneType"),
+        ("settings.cub_n1.dataset", "imagenet", r"settings\.cub_n1\.dataset: expected one of \['p3d', 'cub'\]"),
+        ("settings.cub_n1.masks", "sam", r"settings\.cub_n1\.masks: expected one of \['pointrend'"),
         ("data.real.maskrcnn_weights", None, r"data\.real\.maskrcnn_weights: unknown key"),
     ],
 )
@@ -127,3 +131,17 @@ def test_params_yaml_is_the_only_source_of_defaults():
         if f.default is not dataclasses.MISSING or f.default_factory is not dataclasses.MISSING
     ]
     assert with_default == []
+
+
+def test_dataset_names_come_from_config():
+    assert {f.name for f in dataclasses.fields(config.LossParams)} >= set(DATASETS)
+    dvc = yaml.safe_load((ROOT / "dvc.yaml").read_text())
+    for stage in ("synth", "import"):
+        assert tuple(dvc["stages"][stage]["foreach"]) == DATASETS, stage
+    for key, mask_set in dvc["vars"][0]["mask_sets"].items():
+        assert mask_set["dataset"] in DATASETS and mask_set["masks"] in MASK_SOURCES, key
+        assert key == f"{mask_set['dataset']}-{mask_set['masks']}"
+    p = load_params(ROOT / "params.yaml")
+    assert p.loss_weights("cub") is p.loss.cub
+    with pytest.raises(KeyError, match="unknown dataset 'imagenet'"):
+        p.loss_weights("imagenet")
