@@ -1,5 +1,8 @@
 # The stage graph. Every stage is a thin script in stages/ over the library in pipeline/.
 # synth -> import -> import_masks -> preprocess -> train@<setting> -> evaluate@<setting> -> tables, figures
+# deps: the stage's script and every repository module it imports, transitively (a layer
+# folder where the stage uses that layer), and nothing else; tests/test_dvc_graph.py checks
+# them against the imports.
 vars:
   - mask_sets:
       p3d-pointrend: {dataset: p3d, masks: pointrend}
@@ -13,13 +16,19 @@ stages:
       cmd: python -m stages.synth ${item}
       deps:
         - stages/synth.py
+        - stages/common.py
+        - pipeline/config.py
+        - pipeline/atomic.py
+        - pipeline/data/schema.py
+        - pipeline/data/io.py
+        - pipeline/data/masks.py
         - pipeline/data/synth.py
         - pipeline/data/synth_shapes.py
         - pipeline/data/synth_birds.py
         - pipeline/data/synth_texture.py
         - pipeline/data/synth_parts.py
-        - pipeline/render
         - pipeline/geometry
+        - pipeline/render
       params: [profile, profiles, data.source, data.synth]
       outs:
         - data/synth/${item}
@@ -30,9 +39,15 @@ stages:
       cmd: python -m stages.import_data ${item}
       deps:
         - stages/import_data.py
+        - stages/common.py
+        - pipeline/config.py
+        - pipeline/atomic.py
+        - pipeline/data/schema.py
+        - pipeline/data/io.py
+        - pipeline/data/masks.py
         - pipeline/data/cub.py
         - pipeline/data/pascal3d.py
-        - pipeline/data/io.py
+        - pipeline/geometry
         - data/synth/${item}
       params: [profile, profiles, data.source, data.real, data.on_bad_record]
       outs:
@@ -44,6 +59,11 @@ stages:
       cmd: python -m stages.import_masks ${key}
       deps:
         - stages/import_masks.py
+        - stages/common.py
+        - pipeline/config.py
+        - pipeline/atomic.py
+        - pipeline/data/schema.py
+        - pipeline/data/io.py
         - pipeline/data/masks.py
         - data/source/${item.dataset}
       params: [profile, profiles, data.source, data.real, data.on_bad_record]
@@ -56,8 +76,14 @@ stages:
       cmd: python -m stages.preprocess ${key}
       deps:
         - stages/preprocess.py
-        - pipeline/data/preprocess.py
+        - stages/common.py
+        - pipeline/config.py
+        - pipeline/atomic.py
+        - pipeline/data/schema.py
         - pipeline/data/io.py
+        - pipeline/data/masks.py
+        - pipeline/data/preprocess.py
+        - pipeline/geometry
         - data/source/${item.dataset}
         - data/masks/${key}
       params: [profile, profiles, preprocess.image_size, preprocess.pad_factor, data.on_bad_record]
@@ -70,12 +96,21 @@ stages:
       cmd: python -m stages.train ${key}
       deps:
         - stages/train.py
-        - pipeline/train.py
-        - pipeline/model
-        - pipeline/losses.py
-        - pipeline/render
-        - pipeline/geometry
+        - stages/common.py
+        - stages/tracking.py
+        - pipeline/config.py
+        - pipeline/atomic.py
+        - pipeline/data/schema.py
+        - pipeline/data/io.py
         - pipeline/data/loader.py
+        - pipeline/geometry
+        - pipeline/render
+        - pipeline/metrics
+        - pipeline/losses.py
+        - pipeline/model
+        - pipeline/checkpoint.py
+        - pipeline/train.py
+        - pipeline/tables.py      # setting_experiment / setting_tables (to move out)
         - data/preprocessed/${item.dataset}-${item.masks}
       params:
         - profile
@@ -100,9 +135,21 @@ stages:
       cmd: python -m stages.evaluate ${key}
       deps:
         - stages/evaluate.py
-        - pipeline/evaluate.py
-        - pipeline/metrics
+        - stages/common.py
+        - stages/tracking.py
+        - pipeline/config.py
+        - pipeline/atomic.py
+        - pipeline/data/schema.py
+        - pipeline/data/io.py
+        - pipeline/data/loader.py
+        - pipeline/geometry
         - pipeline/render
+        - pipeline/metrics
+        - pipeline/losses.py
+        - pipeline/model
+        - pipeline/checkpoint.py
+        - pipeline/evaluate.py
+        - pipeline/tables.py      # setting_experiment (to move out)
         - models/${key}
         - data/preprocessed/${item.dataset}-${item.masks}
         - data/source/${item.dataset}
@@ -121,6 +168,10 @@ stages:
     cmd: python -m stages.tables
     deps:
       - stages/tables.py
+      - stages/common.py
+      - stages/tracking.py
+      - pipeline/config.py
+      - pipeline/atomic.py
       - pipeline/tables.py
       - pipeline/reports.py
       - reports/metrics
@@ -135,7 +186,26 @@ stages:
     cmd: python -m stages.figures
     deps:
       - stages/figures.py
+      - stages/common.py
+      - pipeline/config.py
+      - pipeline/atomic.py
+      - pipeline/data/schema.py
+      - pipeline/data/io.py
+      - pipeline/data/masks.py
+      - pipeline/data/synth.py
+      - pipeline/data/synth_shapes.py
+      - pipeline/data/synth_birds.py
+      - pipeline/data/synth_texture.py
+      - pipeline/data/synth_parts.py
+      - pipeline/geometry
+      - pipeline/render
+      - pipeline/metrics
+      - pipeline/losses.py
+      - pipeline/model
+      - pipeline/evaluate.py
       - pipeline/figures.py
+      - pipeline/tables.py      # pipeline/reports.py imports it
+      - pipeline/reports.py
       - reports/eval
       - models
       - data/synth/p3d

@@ -1,0 +1,451 @@
+"""dvc.yaml against the code: each stage's ``deps:`` cover exactly what it imports.
+
+Text only (ast + yaml, nothing of the project is imported), so it takes a second and
+keeps working when modules move. For every stage of dvc.yaml (``foreach`` expanded
+over lists, mappings and ``${...}`` variables from ``vars:`` and params.yaml), the
+script its ``cmd`` runs and every repository module that script imports, transitively
+(function-level imports, ``from pkg import submodule`` and non-empty package
+``__init__.py`` files included; ``if TYPE_CHECKING:`` blocks not), must lie under one
+of the stage's deps. A code dep (anything outside data/, models/, reports/) under
+which no module of the closure lies is stale.
+
+The stage expansion is shared with tests/stages/test_repro_tiny.py.
+"""
+
+from __future__ import annotations
+
+import ast
+import re
+import textwrap
+from collections.abc import Iterable, Mapping
+from functools import cache
+from pathlib import Path
+from typing import Any, NamedTuple
+
+import pytest
+import yaml
+
+ROOT = Path(__file__).resolve().parents[1]
+DATA_ROOTS = ("data", "models", "reports")  # deps there are data, not code
+
+
+class Stage(NamedTuple):
+    """One expanded stage of dvc.yaml."""
+
+    name: str  # "train@cub_n1"
+    group: str  # "train"
+    cmd: str
+    deps: list[str]
+    params: list[str]  # params.yaml keys, interpolated, in the template's order
+    local: dict[str, Any]  # {"key": ..., "item": ...} of a foreach stage, else {}
+
+
+# --- dvc.yaml ------------------------------------------------------------------
+
+_VAR = re.compile(r"\$\{\s*([\w.\-]+)\s*\}")
+
+
+def _lookup(ctx: Mapping[str, Any], dotted: str) -> Any:
+    node: Any = ctx
+    for part in dotted.split("."):
+        if not isinstance(node, Mapping) or part not in node:
+            raise KeyError(f"dvc.yaml: ${{{dotted}}} is not defined")
+        node = node[part]
+    return node
+
+
+def interpolate(value: Any, ctx: Mapping[str, Any]) -> Any:
+    """DVC's ``${a.b}`` substitution in a string, list or mapping (a copy).
+
+    A string that is a single ``${...}`` becomes the value itself (a list or mapping
+    for ``foreach``); otherwise each ``${...}`` is replaced by its text.
+    """
+    if isinstance(value, str):
+        whole = _VAR.fullmatch(value.strip())
+        if whole:
+            return _lookup(ctx, whole.group(1))
+        return _VAR.sub(lambda m: str(_lookup(ctx, m.group(1))), value)
+    if isinstance(value, list):
+        return [interpolate(v, ctx) for v in value]
+    if isinstance(value, dict):
+        return {interpolate(k, ctx): interpolate(v, ctx) for k, v in value.items()}
+    return value
+
+
+def _entry(item: Any) -> str:
+    """A deps/params entry's path or key (``{path: {...}}`` entries carry options)."""
+    return next(iter(item)) if isinstance(item, dict) else str(item)
+
+
+def _params_keys(entries: Iterable[Any]) -> list[str]:
+    keys = []
+    for e in entries:
+        if isinstance(e, dict):  # {params.yaml: [keys]} or {other.yaml: [...]}
+            for file, ks in e.items():
+                if file == "params.yaml":
+                    keys += list(ks or [])
+        else:
+            keys.append(str(e))
+    return keys
+
+
+def load_vars(root: Path = ROOT) -> dict[str, Any]:
+    """The interpolation context: params.yaml (DVC's default) then dvc.yaml ``vars:``."""
+    ctx: dict[str, Any] = {}
+    if (root / "params.yaml").exists():
+        ctx.update(yaml.safe_load((root / "params.yaml").read_text()) or {})
+    dvc = yaml.safe_load((root / "dvc.yaml").read_text())
+    for v in dvc.get("vars", []) or []:
+        if isinstance(v, dict):
+            ctx.update(v)
+        else:  # a file, optionally "file:key1,key2"
+            file, _, keys = str(v).partition(":")
+            data = yaml.safe_load((root / file).read_text()) or {}
+            ctx.update({k: data[k] for k in keys.split(",")} if keys else data)
+    return ctx
+
+
+def expand_stages(root: Path = ROOT) -> list[Stage]:
+    """Every stage of dvc.yaml, ``foreach`` expanded as DVC does (``name@key``)."""
+    dvc = yaml.safe_load((root / "dvc.yaml").read_text())
+    ctx = load_vars(root)
+    out = []
+    for group, spec in dvc["stages"].items():
+        if "matrix" in spec:
+            raise NotImplementedError(f"dvc.yaml: {group}: matrix stages")
+        if "foreach" not in spec:
+            items: list[tuple[str | None, dict]] = [(None, {})]
+        else:
+            each = interpolate(spec["foreach"], ctx)
+            if isinstance(each, dict):
+                pairs = list(each.items())
+            else:
+                pairs = [(str(v), v) for v in each]
+            items = [(k, {"item": v, "key": k}) for k, v in pairs]
+        body = spec.get("do", spec)
+        for key, local in items:
+            full = {**ctx, **local}
+            out.append(
+                Stage(
+                    name=group if key is None else f"{group}@{key}",
+                    group=group,
+                    cmd=interpolate(body["cmd"], full),
+                    deps=[_entry(d) for d in interpolate(body.get("deps", []), full)],
+                    params=_params_keys(interpolate(body.get("params", []), full)),
+                    local=local,
+                )
+            )
+    return out
+
+
+def script_of(cmd: str, root: Path = ROOT) -> Path:
+    """The repository file a ``python -m mod`` or ``python file.py`` command runs."""
+    m = re.search(r"\bpython3?\s+(?:-m\s+(\S+)|(\S+\.py))", cmd)
+    if not m:
+        raise ValueError(f"no python script in cmd {cmd!r}")
+    path = module_file(m.group(1), root) if m.group(1) else root / m.group(2)
+    if path is None or not path.is_file():
+        raise FileNotFoundError(f"cmd {cmd!r}: script not found")
+    return path
+
+
+# --- the import closure ----------------------------------------------------------
+
+
+def module_file(name: str, root: Path = ROOT) -> Path | None:
+    """``a.b`` -> root/a/b.py or root/a/b/__init__.py, None when not in the repo."""
+    base = root.joinpath(*name.split("."))
+    for path in (base.with_suffix(".py"), base / "__init__.py"):
+        if path.is_file():
+            return path
+    return None
+
+
+def _is_empty(path: Path) -> bool:
+    """No statement but a docstring: importing the file runs nothing."""
+    body = ast.parse(path.read_text()).body
+    if body and isinstance(body[0], ast.Expr) and isinstance(body[0].value, ast.Constant):
+        body = body[1:]
+    return not body
+
+
+def _type_checking_only(tree: ast.AST) -> set[int]:
+    """ids of the nodes under ``if TYPE_CHECKING:`` (never imported at run time)."""
+    skip: set[int] = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.If):
+            test = node.test
+            name = getattr(test, "id", None) or getattr(test, "attr", None)
+            if name == "TYPE_CHECKING":
+                for child in node.body:
+                    skip |= {id(n) for n in ast.walk(child)}
+    return skip
+
+
+def imported_modules(path: Path, root: Path = ROOT) -> list[tuple[str, bool]]:
+    """(dotted name, must exist) of what ``path`` imports, each package level included.
+
+    ``from pkg import name`` gives ``pkg`` (must exist) and ``pkg.name`` (a submodule
+    or not: a function or class of ``pkg``).
+    """
+    tree = ast.parse(path.read_text(), filename=str(path))
+    skip = _type_checking_only(tree)
+    rel = list(path.relative_to(root).with_suffix("").parts)
+    package = rel[:-1]  # a module's package; for __init__.py the package itself
+    names: list[tuple[str, bool]] = []
+    for node in ast.walk(tree):
+        if id(node) in skip:
+            continue
+        if isinstance(node, ast.Import):
+            bases = [a.name for a in node.names]
+            subs: list[str] = []
+        elif isinstance(node, ast.ImportFrom):
+            if node.level:
+                up = package[: len(package) - (node.level - 1)] if node.level > 1 else package
+                base = ".".join(up + ([node.module] if node.module else []))
+            else:
+                base = node.module or ""
+            bases = [base]
+            subs = [f"{base}.{a.name}" for a in node.names if a.name != "*"]
+        else:
+            continue
+        for name in bases:
+            parts = name.split(".")
+            names += [(".".join(parts[: i + 1]), True) for i in range(len(parts))]
+        names += [(sub, False) for sub in subs]
+    return names
+
+
+class Closure(NamedTuple):
+    """The repository files a script runs and, for each, the file that imported it."""
+
+    files: set[str]  # repository-relative posix paths
+    parent: dict[str, str]
+    unresolved: list[str]  # "file: imports pkg.mod" for local imports with no file
+
+
+def local_packages(root: Path = ROOT) -> set[str]:
+    """Top-level names importable from the repository root (packages and modules)."""
+    names = {p.name for p in root.iterdir() if (p / "__init__.py").is_file()}
+    return names | {p.stem for p in root.glob("*.py")}
+
+
+@cache
+def import_closure(script: str, root: Path = ROOT) -> Closure:
+    """Transitive closure of repository modules imported by ``script`` (a repo path)."""
+    local = local_packages(root)
+    files: set[str] = set()
+    parent: dict[str, str] = {}
+    unresolved: list[str] = []
+    todo = [root / script]
+    while todo:
+        path = todo.pop()
+        rel = path.relative_to(root).as_posix()
+        if rel in files:
+            continue
+        files.add(rel)
+        for name, required in imported_modules(path, root):
+            if name.split(".")[0] not in local:
+                continue
+            target = module_file(name, root)
+            if target is None:
+                if required:
+                    unresolved.append(f"{rel}: imports {name}")
+                continue
+            trel = target.relative_to(root).as_posix()
+            if trel not in files and trel not in parent:
+                parent[trel] = rel
+            todo.append(target)
+    # an empty __init__.py runs nothing: editing its docstring changes no output
+    files = {f for f in files if not (f.endswith("__init__.py") and _is_empty(root / f))}
+    return Closure(files, parent, sorted(set(unresolved)))
+
+
+def import_chain(closure: Closure, file: str) -> str:
+    """``stages/x.py -> pipeline/a.py -> file``: how the script reaches ``file``."""
+    chain = [file]
+    while chain[-1] in closure.parent:
+        chain.append(closure.parent[chain[-1]])
+    return " -> ".join(reversed(chain))
+
+
+def covered(path: str, deps: Iterable[str]) -> bool:
+    """``path`` is a deps entry or lies in a folder that is one."""
+    return any(path == d.rstrip("/") or path.startswith(d.rstrip("/") + "/") for d in deps)
+
+
+def is_data(dep: str) -> bool:
+    return dep.split("/")[0] in DATA_ROOTS
+
+
+def deps_problems(stage: Stage, root: Path = ROOT) -> list[str]:
+    """Files the stage runs that no dep covers, stale code deps, broken imports."""
+    script = script_of(stage.cmd, root).relative_to(root).as_posix()
+    closure = import_closure(script, root)
+    problems = [f"{stage.name}: unresolved import {u}" for u in closure.unresolved]
+    for f in sorted(closure.files):
+        if not covered(f, stage.deps):
+            problems.append(f"{stage.name}: {f} is not in deps ({import_chain(closure, f)})")
+    for d in stage.deps:
+        if is_data(d):
+            continue
+        if not any(covered(f, [d]) for f in closure.files):
+            what = "no such path" if not (root / d).exists() else "nothing imported is in it"
+            problems.append(f"{stage.name}: stale dep {d} ({what})")
+        if d.rstrip("/") in local_packages(root):
+            problems.append(f"{stage.name}: dep {d} is a whole package; name its layers")
+    return problems
+
+
+# --- the tests -------------------------------------------------------------------
+
+STAGES = expand_stages()
+
+
+@pytest.mark.parametrize("stage", STAGES, ids=[s.name for s in STAGES])
+def test_deps_cover_the_import_closure_and_nothing_stale(stage):
+    problems = deps_problems(stage)
+    assert not problems, "\n".join(problems)
+
+
+def _stages(group: str) -> list[Stage]:
+    found = [s for s in STAGES if s.group == group]
+    assert found, f"dvc.yaml has no {group!r} stage (update this test)"
+    return found
+
+
+def _existing(path: str) -> str:
+    assert (ROOT / path).is_file(), f"{path} moved: update this test"
+    return path
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="stages/train.py and stages/evaluate.py take setting_experiment/setting_tables "
+    "from pipeline/tables.py until the settings registry (issue 14, item 5) owns them",
+)
+def test_editing_tables_py_retrains_nothing():
+    tables = _existing("pipeline/tables.py")
+    hit = [s.name for g in ("train", "evaluate") for s in _stages(g) if covered(tables, s.deps)]
+    assert not hit, f"{tables} is in the deps of {hit}"
+
+
+def test_editing_camera_py_reruns_the_importers():
+    camera = _existing("pipeline/geometry/camera.py")
+    for group in ("synth", "import", "preprocess"):
+        for s in _stages(group):
+            assert covered(camera, s.deps), f"{s.name}: {camera} is not in its deps"
+
+
+def test_tables_py_is_a_dep_of_the_tables_stage_only_among_the_fan_ins():
+    tables = _existing("pipeline/tables.py")
+    assert covered(tables, _stages("tables")[0].deps)
+    for group in ("synth", "import", "import_masks", "preprocess"):
+        assert not any(covered(tables, s.deps) for s in _stages(group)), group
+
+
+# --- self-tests of the helpers, on synthetic inputs ------------------------------
+
+
+def _tree(tmp_path: Path, files: dict[str, str]) -> Path:
+    for rel, text in files.items():
+        (tmp_path / rel).parent.mkdir(parents=True, exist_ok=True)
+        (tmp_path / rel).write_text(text)
+    return tmp_path
+
+
+def test_closure_follows_every_kind_of_import(tmp_path):
+    root = _tree(
+        tmp_path,
+        {
+            "pkg/__init__.py": '"""Docstring only."""\n',
+            "pkg/a/__init__.py": "from pkg.a.b import f\n",
+            "pkg/a/b.py": "def f():\n    from pkg import late\n",
+            "pkg/late.py": "from . import rel\nfrom .sub import deep\n",
+            "pkg/rel.py": "",
+            "pkg/sub/__init__.py": "",
+            "pkg/sub/deep.py": "from typing import TYPE_CHECKING\nif TYPE_CHECKING:\n"
+            "    import pkg.typing_only\n",
+            "pkg/typing_only.py": "",
+            "pkg/unused.py": "",
+            "st/__init__.py": "",
+            "st/run.py": "import os\nfrom pkg.a import b\nimport pkg.missing\n",
+        },
+    )
+    c = import_closure("st/run.py", root)
+    assert c.files == {
+        "st/run.py",
+        "pkg/a/__init__.py",
+        "pkg/a/b.py",
+        "pkg/late.py",
+        "pkg/rel.py",
+        "pkg/sub/deep.py",
+    }
+    assert c.unresolved == ["st/run.py: imports pkg.missing"]
+    assert import_chain(c, "pkg/rel.py").endswith("pkg/a/b.py -> pkg/late.py -> pkg/rel.py")
+    assert import_chain(c, "pkg/rel.py").startswith("st/run.py -> ")
+
+
+def test_deps_problems_name_misses_and_stale_deps(tmp_path):
+    root = _tree(
+        tmp_path,
+        {
+            "pkg/__init__.py": "",
+            "pkg/geo/__init__.py": "",
+            "pkg/geo/cam.py": "",
+            "pkg/tab.py": "",
+            "st/__init__.py": "",
+            "st/run.py": "from pkg.geo import cam\n",
+        },
+    )
+    ok = Stage("run", "run", "python -m st.run x", ["st/run.py", "pkg/geo", "data/x"], [], {})
+    assert deps_problems(ok, root) == []
+    miss = ok._replace(deps=["st/run.py", "pkg/tab.py", "pkg/gone.py"])
+    got = deps_problems(miss, root)
+    assert got == [
+        "run: pkg/geo/cam.py is not in deps (st/run.py -> pkg/geo/cam.py)",
+        "run: stale dep pkg/tab.py (nothing imported is in it)",
+        "run: stale dep pkg/gone.py (no such path)",
+    ]
+
+
+def test_foreach_expansion_over_lists_mappings_and_params(tmp_path):
+    root = _tree(
+        tmp_path,
+        {
+            "params.yaml": "rows: {r1: {ds: a}, r2: {ds: b}}\n",
+            "dvc.yaml": textwrap.dedent(
+                """\
+                vars:
+                  - sets: {a-x: {ds: a}}
+                stages:
+                  s1:
+                    foreach: [a, b]
+                    do: {cmd: "python -m m ${item}", deps: ["d/${item}"]}
+                  s2:
+                    foreach: ${sets}
+                    do:
+                      cmd: python -m m ${key}
+                      deps: ["d/${item.ds}"]
+                      params: ["rows.${key}"]
+                  s3:
+                    foreach: ${rows}
+                    do:
+                      cmd: python -m m ${key}
+                      params: ["rows.${key}.ds", {params.yaml: [top]}]
+                  s4: {cmd: python -m m, deps: [{d/x: {}}]}
+                """
+            ),
+        },
+    )
+    stages = expand_stages(root)
+    got = {s.name: (s.cmd, s.deps, s.params) for s in stages}
+    assert got == {
+        "s1@a": ("python -m m a", ["d/a"], []),
+        "s1@b": ("python -m m b", ["d/b"], []),
+        "s2@a-x": ("python -m m a-x", ["d/a"], ["rows.a-x"]),
+        "s3@r1": ("python -m m r1", [], ["rows.r1.ds", "top"]),
+        "s3@r2": ("python -m m r2", [], ["rows.r2.ds", "top"]),
+        "s4": ("python -m m", ["d/x"], []),
+    }
+    assert stages[2].local == {"key": "a-x", "item": {"ds": "a"}} and stages[-1].local == {}
