@@ -1,5 +1,8 @@
 # The stage graph. Every stage is a thin script in stages/ over the library in pipeline/.
 # synth -> import -> import_masks -> preprocess -> train@<setting> -> evaluate@<setting> -> tables, figures
+# deps: the stage's script and every repository module it imports, transitively (a layer
+# folder where the stage uses that layer), and nothing else; tests/test_dvc_graph.py checks
+# them against the imports.
 vars:
   - mask_sets:
       p3d-pointrend: {dataset: p3d, masks: pointrend}
@@ -13,13 +16,17 @@ stages:
       cmd: python -m stages.synth ${item}
       deps:
         - stages/synth.py
-        - pipeline/data/synth.py
-        - pipeline/data/synth_shapes.py
-        - pipeline/data/synth_birds.py
-        - pipeline/data/synth_texture.py
-        - pipeline/data/synth_parts.py
-        - pipeline/render
+        - stages/common.py
+        - pipeline/atomic.py
+        - pipeline/config.py
+        - pipeline/data/boxes.py
+        - pipeline/data/errors.py
+        - pipeline/data/manifest.py
+        - pipeline/data/rle.py
+        - pipeline/data/schema.py
+        - pipeline/data/synth
         - pipeline/geometry
+        - pipeline/render
       params: [profile, profiles, data.source, data.synth]
       outs:
         - data/synth/${item}
@@ -30,9 +37,21 @@ stages:
       cmd: python -m stages.import_data ${item}
       deps:
         - stages/import_data.py
+        - stages/common.py
+        - pipeline/atomic.py
+        - pipeline/config.py
+        - pipeline/data/boxes.py
         - pipeline/data/cub.py
+        - pipeline/data/errors.py
+        - pipeline/data/images.py
+        - pipeline/data/importer.py
+        - pipeline/data/manifest.py
+        - pipeline/data/masks
+        - pipeline/data/matlab.py
         - pipeline/data/pascal3d.py
-        - pipeline/data/io.py
+        - pipeline/data/rle.py
+        - pipeline/data/schema.py
+        - pipeline/geometry
         - data/synth/${item}
       params: [profile, profiles, data.source, data.real, data.on_bad_record]
       outs:
@@ -44,7 +63,18 @@ stages:
       cmd: python -m stages.import_masks ${key}
       deps:
         - stages/import_masks.py
-        - pipeline/data/masks.py
+        - stages/common.py
+        - pipeline/atomic.py
+        - pipeline/config.py
+        - pipeline/data/boxes.py
+        - pipeline/data/errors.py
+        - pipeline/data/images.py
+        - pipeline/data/manifest.py
+        - pipeline/data/masks
+        - pipeline/data/matlab.py
+        - pipeline/data/rle.py
+        - pipeline/data/schema.py
+        - pipeline/settings.py
         - data/source/${item.dataset}
       params: [profile, profiles, data.source, data.real, data.on_bad_record]
       outs:
@@ -56,8 +86,17 @@ stages:
       cmd: python -m stages.preprocess ${key}
       deps:
         - stages/preprocess.py
+        - stages/common.py
+        - pipeline/atomic.py
+        - pipeline/config.py
+        - pipeline/data/boxes.py
+        - pipeline/data/errors.py
+        - pipeline/data/images.py
+        - pipeline/data/manifest.py
         - pipeline/data/preprocess.py
-        - pipeline/data/io.py
+        - pipeline/data/schema.py
+        - pipeline/geometry
+        - pipeline/settings.py
         - data/source/${item.dataset}
         - data/masks/${key}
       params: [profile, profiles, preprocess.image_size, preprocess.pad_factor, data.on_bad_record]
@@ -70,12 +109,24 @@ stages:
       cmd: python -m stages.train ${key}
       deps:
         - stages/train.py
-        - pipeline/train.py
-        - pipeline/model
-        - pipeline/losses.py
-        - pipeline/render
-        - pipeline/geometry
+        - stages/common.py
+        - stages/tracking.py
+        - pipeline/atomic.py
+        - pipeline/checkpoint.py
+        - pipeline/config.py
+        - pipeline/data/errors.py
         - pipeline/data/loader.py
+        - pipeline/data/manifest.py
+        - pipeline/data/schema.py
+        - pipeline/geometry
+        - pipeline/losses.py
+        - pipeline/meshio.py
+        - pipeline/metrics
+        - pipeline/model
+        - pipeline/render
+        - pipeline/scalars.py
+        - pipeline/settings.py
+        - pipeline/train.py
         - data/preprocessed/${item.dataset}-${item.masks}
       params:
         - profile
@@ -100,9 +151,22 @@ stages:
       cmd: python -m stages.evaluate ${key}
       deps:
         - stages/evaluate.py
+        - stages/common.py
+        - stages/tracking.py
+        - pipeline/atomic.py
+        - pipeline/checkpoint.py
+        - pipeline/config.py
+        - pipeline/data/errors.py
+        - pipeline/data/loader.py
+        - pipeline/data/manifest.py
+        - pipeline/data/schema.py
         - pipeline/evaluate.py
+        - pipeline/geometry
         - pipeline/metrics
+        - pipeline/model
         - pipeline/render
+        - pipeline/scalars.py
+        - pipeline/settings.py
         - models/${key}
         - data/preprocessed/${item.dataset}-${item.masks}
         - data/source/${item.dataset}
@@ -121,8 +185,13 @@ stages:
     cmd: python -m stages.tables
     deps:
       - stages/tables.py
-      - pipeline/tables
+      - stages/common.py
+      - stages/tracking.py
+      - pipeline/atomic.py
+      - pipeline/config.py
       - pipeline/reports.py
+      - pipeline/settings.py
+      - pipeline/tables
       - reports/metrics
     params: [profile, profiles, settings, loss, model.imagenet_weights, data.source]
     outs:
@@ -135,7 +204,16 @@ stages:
     cmd: python -m stages.figures
     deps:
       - stages/figures.py
+      - stages/common.py
+      - pipeline/atomic.py
+      - pipeline/config.py
       - pipeline/figures.py
+      - pipeline/geometry
+      - pipeline/meshio.py
+      - pipeline/render
+      - pipeline/settings.py
+      - pipeline/tables
+      - pipeline/reports.py
       - reports/eval
       - models
       - data/synth/p3d

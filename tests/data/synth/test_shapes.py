@@ -5,7 +5,6 @@ import pytest
 import torch
 import trimesh
 
-from pipeline.config import SynthParams
 from pipeline.data import schema
 from pipeline.data.synth import build_shape, groups, instance_rng
 from pipeline.data.synth.birds import build_bird
@@ -20,6 +19,7 @@ from pipeline.data.synth.parts import (
 )
 from pipeline.data.synth.shapes import P3D_SUBTYPE_NAMES, build_p3d
 from pipeline.metrics.voxel import voxel_centers, voxelize_solid
+from tests.conftest import repo_params
 
 
 def test_evaluation_voxeliser_sees_the_union_of_overlapping_parts():
@@ -68,7 +68,7 @@ def test_every_subtype_has_a_name_and_builds():
 
 
 def test_shapes_are_normalised_symmetric_and_topology_fixed_per_subtype():
-    params = SynthParams()
+    params = repo_params().data.synth
     for family in ("p3d", "cub"):
         for g in groups(family, params):
             shapes = [
@@ -97,7 +97,7 @@ def test_shapes_are_normalised_symmetric_and_topology_fixed_per_subtype():
 
 def test_canonical_frame_is_y_down_front_minus_z():
     # a car: wheels (tyres) at the bottom = largest y; the headlights at the front (-z)
-    g = next(g for g in groups("p3d", SynthParams()) if g.category == "car")
+    g = next(g for g in groups("p3d", repo_params().data.synth) if g.category == "car")
     sh = build_shape(g, np.random.default_rng(1))
     tyre = sh.verts[np.unique(sh.faces[sh.face_slot == "tyre"])]
     light = sh.verts[np.unique(sh.faces[sh.face_slot == "light"])]
@@ -107,7 +107,7 @@ def test_canonical_frame_is_y_down_front_minus_z():
     )  # y down: ground contact has max y
     assert light[:, 2].mean() < 0 < tail[:, 2].mean()
     # a bird: feet at max y, beak toward -z
-    bird = build_shape(groups("cub", SynthParams())[0], np.random.default_rng(2))
+    bird = build_shape(groups("cub", repo_params().data.synth)[0], np.random.default_rng(2))
     beak = bird.verts[np.unique(bird.faces[bird.face_slot == "beak"])]
     legs = bird.verts[np.unique(bird.faces[bird.face_slot == "leg"])]
     assert beak[:, 2].mean() < 0 and legs[:, 1].mean() > 0.2
