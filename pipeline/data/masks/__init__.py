@@ -17,10 +17,10 @@ from pipeline.data.masks.formats import (
     ReadContext,
     check_mask_folder,
     detect_mask_format,
-    encode_rle,
     open_reader,
     rasterize_polygons,
 )
+from pipeline.data.rle import encode_rle
 from pipeline.data.masks.importer import (
     GT_MASK_KEYS,
     SOURCES,

@@ -50,6 +50,7 @@ from typing import Any
 
 import numpy as np
 
+from pipeline.data.rle import decode_rle
 from pipeline.data.errors import DataError, read_json
 from pipeline.data.images import read_mask
 from pipeline.data.manifest import resolve_image
@@ -241,7 +242,7 @@ class _ResultsReader(MaskReader):
             if e["category"] != r.category:
                 continue
             if e["_i"] not in self._decoded:
-                m = _decode_rle(e["segmentation"], self.path, e["_i"])
+                m = decode_rle(e["segmentation"], self.path, e["_i"])
                 if (m.shape[1], m.shape[0]) != size:
                     raise DataError(
                         self.path,
@@ -482,42 +483,6 @@ def _sbd_inst_dir(folder: Path) -> Path | None:
 
 
 # ----------------------------------------------------------------------------- results (RLE)
-
-
-def encode_rle(mask: np.ndarray) -> dict:
-    """(H, W) bool -> COCO compressed RLE ``{"size": [h, w], "counts": str}``."""
-    from pycocotools import mask as mask_utils
-
-    rle = mask_utils.encode(np.asfortranarray(mask.astype(np.uint8)))
-    return {
-        "size": [int(v) for v in rle["size"]],
-        "counts": rle["counts"].decode("ascii"),
-    }
-
-
-def _decode_rle(seg: Any, file: Any, record: Any) -> np.ndarray:
-    import warnings
-
-    from pycocotools import mask as mask_utils
-
-    try:
-        h, w = (int(v) for v in seg["size"])
-        counts = seg["counts"]
-        if isinstance(counts, list):
-            rle = mask_utils.frPyObjects(seg, h, w)
-        else:
-            rle = {
-                "size": [h, w],
-                "counts": counts.encode() if isinstance(counts, str) else counts,
-            }
-        # pycocotools vs numpy 2 copy-keyword deprecation
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", DeprecationWarning)
-            return mask_utils.decode(rle).astype(bool)
-    except (KeyError, TypeError, ValueError) as e:
-        raise DataError(
-            file, record, "segmentation", f"bad RLE ({e})", reason="bad_rle"
-        ) from None
 
 
 def _instance(e: Mapping, image: Any, category: Any, i: int) -> dict:

@@ -68,7 +68,7 @@ from pipeline.data.manifest import manifest_frame, write_manifest
 from pipeline.config import SynthParams
 from pipeline.data import schema
 from pipeline.data.boxes import mask_bbox
-from pipeline.data.masks.formats import encode_rle
+from pipeline.data.rle import encode_rle
 from pipeline.data.synth.birds import bird_colours, build_bird
 from pipeline.data.synth.parts import Shape, assemble
 from pipeline.data.synth.shapes import P3D_SUBTYPE_NAMES, build_p3d
