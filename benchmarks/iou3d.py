@@ -28,14 +28,19 @@ def main() -> None:
     v, f = icosphere(4)
     pred = 0.3 * v * (1 + 0.2 * torch.rand(args.instances, 1, 3, generator=g))
     pred = pred + 0.02 * torch.randn(pred.shape, generator=g)
-    gts = [(0.35 * v * (1 + 0.3 * torch.rand(1, 3, generator=g)), f) for _ in range(args.gt)]
+    gts = [
+        (0.35 * v * (1 + 0.3 * torch.rand(1, 3, generator=g)), f)
+        for _ in range(args.gt)
+    ]
     gt = [gts[i % args.gt] for i in range(args.instances)]
     for method in ("surface_fill", "solid"):
         t0 = time.perf_counter()
         iou = mesh_iou3d(pred, f, gt, method=method)
         dt = time.perf_counter() - t0
-        print(f"{method:12s}: {args.instances} instances in {dt:.2f} s (mean IoU {float(iou.mean()):.3f}, "
-              f"torch threads {torch.get_num_threads()})")
+        print(
+            f"{method:12s}: {args.instances} instances in {dt:.2f} s (mean IoU {float(iou.mean()):.3f}, "
+            f"torch threads {torch.get_num_threads()})"
+        )
 
 
 if __name__ == "__main__":

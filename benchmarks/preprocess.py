@@ -30,19 +30,38 @@ def main() -> None:
     ap.add_argument("--per-subtype", type=int, default=3)
     ap.add_argument("--sizes", default="64,256")
     args = ap.parse_args()
-    base = load_params(Path(__file__).resolve().parents[1] / "params.yaml", "cpu").data.synth
-    params = replace(base, image_height=375, image_width=500, p3d_per_subtype=args.per_subtype)
+    base = load_params(
+        Path(__file__).resolve().parents[1] / "params.yaml", "cpu"
+    ).data.synth
+    params = replace(
+        base, image_height=375, image_width=500, p3d_per_subtype=args.per_subtype
+    )
     with tempfile.TemporaryDirectory() as tmp:
         root = Path(tmp)
         generate_p3d(root / "src", params, progress=False)
-        import_masks(root / "src", "pointrend", "png", root / "src" / "masks" / "pointrend", root / "masks")
+        import_masks(
+            root / "src",
+            "pointrend",
+            "png",
+            root / "src" / "masks" / "pointrend",
+            root / "masks",
+        )
         for size in (int(s) for s in args.sizes.split(",")):
             t0 = time.perf_counter()
-            meta = preprocess(root / "src", root / "masks", root / f"pre{size}", size, 0.05, progress=False)
+            meta = preprocess(
+                root / "src",
+                root / "masks",
+                root / f"pre{size}",
+                size,
+                0.05,
+                progress=False,
+            )
             dt = time.perf_counter() - t0
             count = sum(m["total"] for m in meta.values())
-            print(f"preprocess {size:4d} px: {count} objects in {dt:.2f} s = {count / dt:.1f} objects/s "
-                  f"(torch threads {torch.get_num_threads()})")
+            print(
+                f"preprocess {size:4d} px: {count} objects in {dt:.2f} s = {count / dt:.1f} objects/s "
+                f"(torch threads {torch.get_num_threads()})"
+            )
 
 
 if __name__ == "__main__":

@@ -51,7 +51,11 @@ def _photo(path: Path, size: int, seed: int) -> Path:
     yy, xx = np.mgrid[0:size, 0:size] / size
     blob = np.exp(-((xx - 0.5) ** 2 + (yy - 0.55) ** 2) / 0.05)[..., None]
     base = np.stack([xx, yy, 0.5 + 0.5 * np.sin(12 * xx + seed)], -1)
-    a = 0.6 * base + 0.4 * blob * rng.uniform(0.3, 1.0, 3) + rng.normal(0, 0.03, base.shape)
+    a = (
+        0.6 * base
+        + 0.4 * blob * rng.uniform(0.3, 1.0, 3)
+        + rng.normal(0, 0.03, base.shape)
+    )
     Image.fromarray((a.clip(0, 1) * 255).astype(np.uint8)).save(path, quality=90)
     return path
 
@@ -83,7 +87,9 @@ def _bench(tmp: Path) -> None:
     ap.add_argument("--size", type=int, default=256, help="model input and image side")
     ap.add_argument("--meanshapes", type=int, default=4)
     ap.add_argument("--level", type=int, default=4, help="icosphere level of the mesh")
-    ap.add_argument("--folder", type=int, default=16, help="images in the throughput folder")
+    ap.add_argument(
+        "--folder", type=int, default=16, help="images in the throughput folder"
+    )
     ap.add_argument("--batch", type=int, default=8, help="batch size for the folder")
     args = ap.parse_args()
 
@@ -115,10 +121,14 @@ def _bench(tmp: Path) -> None:
         state["arr"] = R._to_array(R._open(image))
 
     def crop():
-        state["crop"], state["box"] = R.crop_image(state["arr"], bbox, args.size, str(image))
+        state["crop"], state["box"] = R.crop_image(
+            state["arr"], bbox, args.size, str(image)
+        )
 
     def forward():
-        state["rec"] = R.reconstruct_batch(model, state["crop"][None], [state["box"]], [image])[0]
+        state["rec"] = R.reconstruct_batch(
+            model, state["crop"][None], [state["box"]], [image]
+        )[0]
 
     def export():
         R.export(state["rec"], tmp / "one")

@@ -42,7 +42,9 @@ def main() -> None:
     args = ap.parse_args()
     print(f"torch {torch.__version__}, threads = {torch.get_num_threads()}")
     # the cpu profile of params.yaml (79 x 24 + 14 x 40 at 192 x 256)
-    base = load_params(Path(__file__).resolve().parents[1] / "params.yaml", "cpu").data.synth
+    base = load_params(
+        Path(__file__).resolve().parents[1] / "params.yaml", "cpu"
+    ).data.synth
     k = args.per_subtype
     with tempfile.TemporaryDirectory() as tmp:
         for w in (64, 256):

@@ -36,7 +36,11 @@ def _profile(args: argparse.Namespace) -> int:
 
 
 def _splits(text: str):
-    return ("train", "val", "test") if text == "all" else [x.strip() for x in text.split(",")]
+    return (
+        ("train", "val", "test")
+        if text == "all"
+        else [x.strip() for x in text.split(",")]
+    )
 
 
 def _import_cub(args: argparse.Namespace) -> int:
@@ -44,8 +48,14 @@ def _import_cub(args: argparse.Namespace) -> int:
     from pipeline.data.errors import DataError
 
     try:
-        meta = import_cub(args.images, args.annotations, _splits(args.split), args.out,
-                          "skip" if args.skip_bad else "error", progress=True)
+        meta = import_cub(
+            args.images,
+            args.annotations,
+            _splits(args.split),
+            args.out,
+            "skip" if args.skip_bad else "error",
+            progress=True,
+        )
     except DataError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
@@ -58,9 +68,17 @@ def _import_pascal3d(args: argparse.Namespace) -> int:
     from pipeline.data.pascal3d import import_pascal3d
 
     try:
-        meta = import_pascal3d(args.root, args.classes, _splits(args.split), args.out, args.masks,
-                               args.mask_source, args.seed, "skip" if args.skip_bad else "error",
-                               progress=True)
+        meta = import_pascal3d(
+            args.root,
+            args.classes,
+            _splits(args.split),
+            args.out,
+            args.masks,
+            args.mask_source,
+            args.seed,
+            "skip" if args.skip_bad else "error",
+            progress=True,
+        )
     except DataError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
@@ -84,7 +102,9 @@ def _per_image(values: list[str], inputs: list[str], what: str) -> dict[str, str
                 f"--{what} {v!r}: {inputs[0]} is a folder; write IMAGE={what.upper()}"
             )
         else:
-            raise ValueError(f"--{what} {v!r}: with several inputs write IMAGE={what.upper()}")
+            raise ValueError(
+                f"--{what} {v!r}: with several inputs write IMAGE={what.upper()}"
+            )
     return out
 
 
@@ -95,10 +115,15 @@ def _reconstruct(args: argparse.Namespace) -> int:
     from pipeline.reconstruct import ReconstructError, reconstruct_files
 
     if args.batch_size < 1:
-        print(f"error: --batch-size must be >= 1, got {args.batch_size}", file=sys.stderr)
+        print(
+            f"error: --batch-size must be >= 1, got {args.batch_size}", file=sys.stderr
+        )
         return 2
     if args.turntable_size < 0:
-        print(f"error: --turntable-size must be >= 0, got {args.turntable_size}", file=sys.stderr)
+        print(
+            f"error: --turntable-size must be >= 0, got {args.turntable_size}",
+            file=sys.stderr,
+        )
         return 2
     try:
         device = torch.device(args.device)
@@ -137,7 +162,12 @@ def _reconstruct(args: argparse.Namespace) -> int:
         return 2
     try:
         done, failed = reconstruct_files(
-            model, args.inputs, args.out, bboxes, masks, args.batch_size,
+            model,
+            args.inputs,
+            args.out,
+            bboxes,
+            masks,
+            args.batch_size,
             turntable_size=args.turntable_size,
         )
     except (ReconstructError, OSError) as e:
@@ -151,8 +181,11 @@ def _reconstruct(args: argparse.Namespace) -> int:
 
 def build_parser() -> argparse.ArgumentParser:
     """The argparse tree (kept separate so tests can inspect it)."""
-    p = argparse.ArgumentParser(prog="python -m pipeline", description=__doc__,
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = argparse.ArgumentParser(
+        prog="python -m pipeline",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     sub = p.add_subparsers(dest="command", required=True)
 
     pr = sub.add_parser("profile", help="switch params.yaml's profile")
@@ -160,38 +193,70 @@ def build_parser() -> argparse.ArgumentParser:
     pr.add_argument("--params", default="params.yaml")
     pr.set_defaults(func=_profile)
 
-    imp = sub.add_parser("import", help="import a real dataset into the canonical format")
+    imp = sub.add_parser(
+        "import", help="import a real dataset into the canonical format"
+    )
     isub = imp.add_subparsers(dest="dataset", required=True)
     cub = isub.add_parser("cub", help="CUB-200-2011 with the CMR / U-CMR annotations")
     cub.add_argument("--images", required=True, help="the CUB_200_2011 folder")
-    cub.add_argument("--annotations", required=True, help="the U-CMR cub folder (data/, sfm/)")
-    cub.add_argument("--split", default="train", help="train, val, test, a comma list or all")
+    cub.add_argument(
+        "--annotations", required=True, help="the U-CMR cub folder (data/, sfm/)"
+    )
+    cub.add_argument(
+        "--split", default="train", help="train, val, test, a comma list or all"
+    )
     cub.add_argument("--out", required=True)
-    cub.add_argument("--skip-bad", action="store_true", help="skip and count bad records")
+    cub.add_argument(
+        "--skip-bad", action="store_true", help="skip and count bad records"
+    )
     cub.set_defaults(func=_import_cub)
     p3d = isub.add_parser("pascal3d", help="PASCAL3D+ release 1.1")
     p3d.add_argument("--root", required=True, help="the PASCAL3D+_release1.1 folder")
     p3d.add_argument("--classes", required=True, help="comma list, e.g. car,aeroplane")
-    p3d.add_argument("--masks", default=None, help="segmenter outputs (or the VOC2012 folder for gt)")
-    p3d.add_argument("--mask-source", default="pointrend", choices=("pointrend", "maskrcnn", "gt"))
-    p3d.add_argument("--split", default="train", help="train, val, test, a comma list or all")
+    p3d.add_argument(
+        "--masks", default=None, help="segmenter outputs (or the VOC2012 folder for gt)"
+    )
+    p3d.add_argument(
+        "--mask-source", default="pointrend", choices=("pointrend", "maskrcnn", "gt")
+    )
+    p3d.add_argument(
+        "--split", default="train", help="train, val, test, a comma list or all"
+    )
     p3d.add_argument("--out", required=True)
     p3d.add_argument("--seed", type=int, default=0)
-    p3d.add_argument("--skip-bad", action="store_true", help="skip and count bad records")
+    p3d.add_argument(
+        "--skip-bad", action="store_true", help="skip and count bad records"
+    )
     p3d.set_defaults(func=_import_pascal3d)
 
     rec = sub.add_parser("reconstruct", help="textured meshes from your own images")
     rec.add_argument("inputs", nargs="+", help="image files or folders")
     rec.add_argument("--checkpoint", required=True)
     rec.add_argument("--out", required=True)
-    rec.add_argument("--bbox", action="append", default=[],
-                     help="x0,y0,x1,y1 for the single image, or IMAGE=x0,y0,x1,y1 (repeatable)")
-    rec.add_argument("--mask", action="append", default=[],
-                     help="mask file for the single image, or IMAGE=MASK (repeatable)")
-    rec.add_argument("--device", default="cpu", help="cpu, cuda or cuda:N (default cpu)")
-    rec.add_argument("--batch-size", type=int, default=8, help="images per forward pass")
-    rec.add_argument("--turntable-size", type=int, default=256,
-                     help="side of each turntable view in pixels; 0 = no turntable.png")
+    rec.add_argument(
+        "--bbox",
+        action="append",
+        default=[],
+        help="x0,y0,x1,y1 for the single image, or IMAGE=x0,y0,x1,y1 (repeatable)",
+    )
+    rec.add_argument(
+        "--mask",
+        action="append",
+        default=[],
+        help="mask file for the single image, or IMAGE=MASK (repeatable)",
+    )
+    rec.add_argument(
+        "--device", default="cpu", help="cpu, cuda or cuda:N (default cpu)"
+    )
+    rec.add_argument(
+        "--batch-size", type=int, default=8, help="images per forward pass"
+    )
+    rec.add_argument(
+        "--turntable-size",
+        type=int,
+        default=256,
+        help="side of each turntable view in pixels; 0 = no turntable.png",
+    )
     rec.set_defaults(func=_reconstruct)
     return p
 

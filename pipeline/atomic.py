@@ -25,6 +25,7 @@ from typing import Any
 
 logger = logging.getLogger(__name__)
 
+
 def _pid_alive(pid: int) -> bool:
     try:
         os.kill(pid, 0)

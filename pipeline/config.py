@@ -242,37 +242,55 @@ def _convert(value: Any, tp: Any, path: str, src: str) -> Any:
         return _convert(value, inner[0], path, src)
     if origin is Literal:
         if value not in args:
-            raise ParamsError(f"{src}: {path}: expected one of {list(args)}, got {value!r}")
+            raise ParamsError(
+                f"{src}: {path}: expected one of {list(args)}, got {value!r}"
+            )
         return value
     if dataclasses.is_dataclass(tp):
         if not isinstance(value, dict):
-            raise ParamsError(f"{src}: {path}: expected a mapping, got {type(value).__name__}")
+            raise ParamsError(
+                f"{src}: {path}: expected a mapping, got {type(value).__name__}"
+            )
         return _build(tp, value, path, src)
     if origin is tuple:
         if not isinstance(value, (list, tuple)):
-            raise ParamsError(f"{src}: {path}: expected a list, got {type(value).__name__}")
-        return tuple(_convert(v, args[0], f"{path}[{i}]", src) for i, v in enumerate(value))
+            raise ParamsError(
+                f"{src}: {path}: expected a list, got {type(value).__name__}"
+            )
+        return tuple(
+            _convert(v, args[0], f"{path}[{i}]", src) for i, v in enumerate(value)
+        )
     if origin is dict:
         if not isinstance(value, dict):
-            raise ParamsError(f"{src}: {path}: expected a mapping, got {type(value).__name__}")
+            raise ParamsError(
+                f"{src}: {path}: expected a mapping, got {type(value).__name__}"
+            )
         return {k: _convert(v, args[1], f"{path}.{k}", src) for k, v in value.items()}
     if tp is Any:
         return value
     if tp is float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise ParamsError(f"{src}: {path}: expected float, got {type(value).__name__}")
+            raise ParamsError(
+                f"{src}: {path}: expected float, got {type(value).__name__}"
+            )
         return float(value)
     if tp is int:
         if isinstance(value, bool) or not isinstance(value, int):
-            raise ParamsError(f"{src}: {path}: expected int, got {type(value).__name__}")
+            raise ParamsError(
+                f"{src}: {path}: expected int, got {type(value).__name__}"
+            )
         return value
     if tp is bool:
         if not isinstance(value, bool):
-            raise ParamsError(f"{src}: {path}: expected bool, got {type(value).__name__}")
+            raise ParamsError(
+                f"{src}: {path}: expected bool, got {type(value).__name__}"
+            )
         return value
     if tp is str:
         if not isinstance(value, str):
-            raise ParamsError(f"{src}: {path}: expected str, got {type(value).__name__}")
+            raise ParamsError(
+                f"{src}: {path}: expected str, got {type(value).__name__}"
+            )
         return value
     raise ParamsError(f"{src}: {path}: unsupported type {_type_name(tp)}")
 
@@ -293,7 +311,9 @@ def _build(cls: type, raw: dict, path: str, src: str) -> Any:
     return cls(**kwargs)
 
 
-def apply_overrides(raw: dict, overrides: dict[str, Any], src: str, profile: str) -> dict:
+def apply_overrides(
+    raw: dict, overrides: dict[str, Any], src: str, profile: str
+) -> dict:
     """Apply dotted ``{"train.epochs": 3}`` overrides to a nested dict (a copy)."""
     out = copy.deepcopy(raw)
     for dotted, value in overrides.items():
@@ -301,7 +321,9 @@ def apply_overrides(raw: dict, overrides: dict[str, Any], src: str, profile: str
         parts = dotted.split(".")
         for part in parts[:-1]:
             if not isinstance(node.get(part), dict):
-                raise ParamsError(f"{src}: profiles.{profile}.{dotted}: no such section {part!r}")
+                raise ParamsError(
+                    f"{src}: profiles.{profile}.{dotted}: no such section {part!r}"
+                )
             node = node[part]
         node[parts[-1]] = value  # an unknown leaf is reported by the schema check
     return out
@@ -334,7 +356,9 @@ def load_params(path: str | Path = "params.yaml", profile: str | None = None) ->
     return params_from_dict(raw, profile=profile, src=src)
 
 
-def params_from_dict(raw: dict, profile: str | None = None, src: str = "params") -> Params:
+def params_from_dict(
+    raw: dict, profile: str | None = None, src: str = "params"
+) -> Params:
     """Like :func:`load_params`, from an already-parsed mapping."""
     for key in ("profile", "profiles"):
         if key not in raw:
@@ -344,12 +368,16 @@ def params_from_dict(raw: dict, profile: str | None = None, src: str = "params")
         raise ParamsError(f"{src}: profiles: expected a mapping")
     name = profile or raw["profile"]
     if name not in PROFILES:
-        raise ParamsError(f"{src}: profile: expected one of {list(PROFILES)}, got {name!r}")
+        raise ParamsError(
+            f"{src}: profile: expected one of {list(PROFILES)}, got {name!r}"
+        )
     for pname, overrides in sorted(profiles.items(), key=lambda kv: kv[0] != name):
         if pname not in PROFILES:
             raise ParamsError(f"{src}: profiles.{pname}: unknown profile")
         if not isinstance(overrides, dict):
-            raise ParamsError(f"{src}: profiles.{pname}: expected a mapping of dotted keys")
+            raise ParamsError(
+                f"{src}: profiles.{pname}: expected a mapping of dotted keys"
+            )
         for dotted in overrides:
             if not isinstance(dotted, str) or dotted.split(".")[0] not in _SECTIONS:
                 raise ParamsError(f"{src}: profiles.{pname}.{dotted}: unknown section")
@@ -383,7 +411,9 @@ def _check_settings(settings: dict[str, Setting], src: str) -> None:
                 )
         if s.meanshapes < 1:
             raise ParamsError(f"{src}: settings.{name}.meanshapes: must be >= 1")
-        if len(s.subdivision) != 2 or not (3 <= s.subdivision[0] <= s.subdivision[1] <= 5):
+        if len(s.subdivision) != 2 or not (
+            3 <= s.subdivision[0] <= s.subdivision[1] <= 5
+        ):
             raise ParamsError(
                 f"{src}: settings.{name}.subdivision: expected [start, end] levels, 3 <= start <= end"
             )

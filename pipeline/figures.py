@@ -35,20 +35,30 @@ def _to_uint8(img: np.ndarray) -> np.ndarray:
     return (np.clip(img, 0, 1) * 255 + 0.5).astype(np.uint8)
 
 
-def grid_image(cells: Sequence[Sequence[np.ndarray]], labels: Sequence[str] | None = None,
-               header: Sequence[str] | None = None, cell: int = 96) -> Image.Image:
+def grid_image(
+    cells: Sequence[Sequence[np.ndarray]],
+    labels: Sequence[str] | None = None,
+    header: Sequence[str] | None = None,
+    cell: int = 96,
+) -> Image.Image:
     """Compose a labelled grid of images (rows of (3, H, W) float arrays)."""
     rows = len(cells)
     cols = max(len(r) for r in cells)
     left = 180 if labels else 0
     top = 16 if header else 0
-    canvas = Image.new("RGB", (left + cols * (cell + BORDER), top + rows * (cell + BORDER)), "white")
+    canvas = Image.new(
+        "RGB", (left + cols * (cell + BORDER), top + rows * (cell + BORDER)), "white"
+    )
     draw = ImageDraw.Draw(canvas)
     for j, h in enumerate(header or []):
         draw.text((left + j * (cell + BORDER) + 2, 2), h, fill=(0, 0, 0))
     for i, r in enumerate(cells):
         if labels:
-            draw.text((4, top + i * (cell + BORDER) + cell // 2 - 6), labels[i][:28], fill=(0, 0, 0))
+            draw.text(
+                (4, top + i * (cell + BORDER) + cell // 2 - 6),
+                labels[i][:28],
+                fill=(0, 0, 0),
+            )
         for j, img in enumerate(r):
             tile = Image.fromarray(_to_uint8(img)).resize((cell, cell), Image.BILINEAR)
             canvas.paste(tile, (left + j * (cell + BORDER), top + i * (cell + BORDER)))
@@ -64,7 +74,9 @@ def save_png(img: Image.Image, path: Path) -> None:
 def meanshape_figure(arrays: dict, out: Path, title: str) -> None:
     """Every meanshape (rows) at 5 rotations (columns)."""
     ms = arrays["meanshapes"]  # (S, 5, 3, H, W)
-    usage = arrays["weights"].mean(0) if len(arrays["weights"]) else np.zeros(ms.shape[0])
+    usage = (
+        arrays["weights"].mean(0) if len(arrays["weights"]) else np.zeros(ms.shape[0])
+    )
     labels = [f"#{i} mean w={usage[i]:.2f}" for i in range(ms.shape[0])]
     save_png(grid_image([list(ms[i]) for i in range(ms.shape[0])], labels), out)
 
@@ -77,9 +89,18 @@ def qualitative_figure(arrays: dict, out: Path) -> None:
     k = arrays["q_input"].shape[0]
     rows = []
     for i in range(k):
-        rows.append([arrays["q_input"][i], arrays["q_meanshape"][i], arrays["q_shape"][i], arrays["q_render"][i]]
-                    + list(arrays["q_textured"][i]))
-    header = ["input", "meanshape", "shape", "render"] + [f"tex {j * 72}deg" for j in range(arrays["q_textured"].shape[1])]
+        rows.append(
+            [
+                arrays["q_input"][i],
+                arrays["q_meanshape"][i],
+                arrays["q_shape"][i],
+                arrays["q_render"][i],
+            ]
+            + list(arrays["q_textured"][i])
+        )
+    header = ["input", "meanshape", "shape", "render"] + [
+        f"tex {j * 72}deg" for j in range(arrays["q_textured"].shape[1])
+    ]
     save_png(grid_image(rows, header=header), out)
 
 
@@ -93,7 +114,11 @@ def weights_figure(arrays: dict, out: Path, title: str) -> None:
     w = arrays["weights"]
     s = w.shape[1]
     mean = w.mean(0) if len(w) else np.zeros(s)
-    count = np.bincount(w.argmax(1), minlength=s) / max(len(w), 1) if len(w) else np.zeros(s)
+    count = (
+        np.bincount(w.argmax(1), minlength=s) / max(len(w), 1)
+        if len(w)
+        else np.zeros(s)
+    )
     order = np.argsort(-mean)
     fig, ax = plt.subplots(figsize=(max(4, 0.5 * s + 2), 3), dpi=100)
     x = np.arange(s)
@@ -128,8 +153,13 @@ def evolution_figure(model_dir: Path, out: Path, max_epochs: int = 6) -> bool:
         cols.append(renders)
         header.append("epoch " + str(int(re.sub(r"\D", "", ep.name))))
     s = max(len(c) for c in cols)
-    rows = [[c[i] if i < len(c) else np.ones((3, 96, 96)) for c in cols] for i in range(s)]
-    save_png(grid_image(rows, labels=[f"meanshape {i}" for i in range(s)], header=header), out)
+    rows = [
+        [c[i] if i < len(c) else np.ones((3, 96, 96)) for c in cols] for i in range(s)
+    ]
+    save_png(
+        grid_image(rows, labels=[f"meanshape {i}" for i in range(s)], header=header),
+        out,
+    )
     return True
 
 

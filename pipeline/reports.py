@@ -11,7 +11,10 @@ from pipeline.tables import FilledTable, to_markdown
 
 FIGURE_KINDS = (
     ("meanshapes", "Learned meanshapes at 5 rotations"),
-    ("qualitative", "Input, weighted meanshape, prediction, textured prediction at 5 rotations"),
+    (
+        "qualitative",
+        "Input, weighted meanshape, prediction, textured prediction at 5 rotations",
+    ),
     ("evolution", "Meanshapes over training"),
     ("weights", "Average meanshape weights and argmax usage"),
 )
@@ -22,9 +25,13 @@ def figure_name(kind: str, setting: str) -> str:
     return f"{kind}_{setting}.png"
 
 
-def write_reports_readme(path: Path, tables: list[FilledTable], claims: list[dict[str, Any]], params: Params) -> None:
+def write_reports_readme(
+    path: Path, tables: list[FilledTable], claims: list[dict[str, Any]], params: Params
+) -> None:
     """Write the report index atomically."""
-    data = "the synthetic benchmark" if params.data.source == "synthetic" else "real data"
+    data = (
+        "the synthetic benchmark" if params.data.source == "synthetic" else "real data"
+    )
     lines = [
         "# Reproduced tables and figures",
         "",
@@ -38,17 +45,28 @@ def write_reports_readme(path: Path, tables: list[FilledTable], claims: list[dic
         "|---|---|---|",
     ]
     for c in claims:
-        nums = ", ".join(f"{k}={_fmt(v)}" for k, v in c.items() if k not in ("claim", "holds"))
+        nums = ", ".join(
+            f"{k}={_fmt(v)}" for k, v in c.items() if k not in ("claim", "holds")
+        )
         holds = {True: "yes", False: "**no**", None: "not run"}[c["holds"]]
         lines.append(f"| {c['claim']} | {holds} | {nums} |")
     lines += ["", "## Tables", ""]
     for t in tables:
         lines.append(to_markdown(t))
-        lines.append(f"Files: [md](tables/{t.name}.md), [tex](tables/{t.name}.tex), [csv](tables/{t.name}.csv)")
+        lines.append(
+            f"Files: [md](tables/{t.name}.md), [tex](tables/{t.name}.tex), [csv](tables/{t.name}.csv)"
+        )
         lines.append("")
-    lines += ["## Figures", "", "- [Synthetic benchmark samples](figures/synth_samples.png)", ""]
+    lines += [
+        "## Figures",
+        "",
+        "- [Synthetic benchmark samples](figures/synth_samples.png)",
+        "",
+    ]
     for kind, title in FIGURE_KINDS:
-        links = ", ".join(f"[{s}](figures/{figure_name(kind, s)})" for s in params.settings)
+        links = ", ".join(
+            f"[{s}](figures/{figure_name(kind, s)})" for s in params.settings
+        )
         lines.append(f"- {title}: {links}")
     text = "\n".join(lines) + "\n"
     atomic_write_text(path, text)

@@ -27,7 +27,10 @@ from stages.tracking import stage_run
 def main(name: str) -> None:
     params = params_or_exit()
     setting = params.setting(name)
-    metrics_path, eval_dir = REPORTS / "metrics" / f"{name}.json", REPORTS / "eval" / name
+    metrics_path, eval_dir = (
+        REPORTS / "metrics" / f"{name}.json",
+        REPORTS / "eval" / name,
+    )
     alias = read_alias(MODELS / name)
     if alias is not None:
         write_json(metrics_path, alias)
@@ -38,8 +41,15 @@ def main(name: str) -> None:
     model, _ = load_model(MODELS / name / "checkpoint.pt", device)
     folder = DATA / "preprocessed" / mask_set(setting)
     test_ds = CropDataset(folder, "test", setting.classes)
-    result = evaluate(model, test_ds, DATA / "source" / setting.dataset, list(setting.classes), params.eval,
-                      device=device, progress=lambda it: tqdm(it, desc=f"evaluate {name}"))
+    result = evaluate(
+        model,
+        test_ds,
+        DATA / "source" / setting.dataset,
+        list(setting.classes),
+        params.eval,
+        device=device,
+        progress=lambda it: tqdm(it, desc=f"evaluate {name}"),
+    )
     m = result.metrics
     m["setting"] = name
     m["pretrained_used"] = uses_imagenet(setting, params)
@@ -51,12 +61,20 @@ def main(name: str) -> None:
     # The train run is keyed by the digest it was trained with (an eval-only change keeps it).
     stamp = MODELS / name / "params_digest.txt"
     digest = stamp.read_text().strip() if stamp.exists() else params.digest()
-    with stage_run(experiment_of(name), name, f"evaluate@{name}", digest,
-                   reuse_setting=name, tags={"mcmr.setting": name}) as mlflow:
+    with stage_run(
+        experiment_of(name),
+        name,
+        f"evaluate@{name}",
+        digest,
+        reuse_setting=name,
+        tags={"mcmr.setting": name},
+    ) as mlflow:
         mlflow.log_metrics({f"test.{k}": v for k, v in flat_numbers(m).items()})
         mlflow.log_artifact(str(metrics_path), artifact_path="evaluation")
-    print(f"evaluate@{name}: 3D IoU {m.get('iou3d_surface')}, mask IoU {m['mask_iou_pred_cam']:.3f} "
-          f"({m['eval_seconds']:.1f} s)")
+    print(
+        f"evaluate@{name}: 3D IoU {m.get('iou3d_surface')}, mask IoU {m['mask_iou_pred_cam']:.3f} "
+        f"({m['eval_seconds']:.1f} s)"
+    )
 
 
 if __name__ == "__main__":

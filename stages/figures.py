@@ -5,7 +5,15 @@ from __future__ import annotations
 import numpy as np
 
 from pipeline.atomic import atomic_dir
-from pipeline.figures import contact_sheet, evolution_figure, grid_image, meanshape_figure, qualitative_figure, save_png, weights_figure
+from pipeline.figures import (
+    contact_sheet,
+    evolution_figure,
+    grid_image,
+    meanshape_figure,
+    qualitative_figure,
+    save_png,
+    weights_figure,
+)
 from pipeline.reports import figure_name
 from pipeline.settings import read_alias
 from stages.common import DATA, MODELS, REPORTS, params_or_exit
@@ -17,22 +25,33 @@ def main() -> None:
     params = params_or_exit()
     with atomic_dir(FIGURES) as tmp:
         if params.data.source == "synthetic":
-            contact_sheet([DATA / "synth" / "p3d", DATA / "synth" / "cub"], tmp / "synth_samples.png")
+            contact_sheet(
+                [DATA / "synth" / "p3d", DATA / "synth" / "cub"],
+                tmp / "synth_samples.png",
+            )
         for name in params.settings:
             npz = REPORTS / "eval" / name / "figures.npz"
             if not npz.exists():
                 alias = read_alias(MODELS / name)
                 note = alias["reason"] if alias is not None else "not evaluated"
                 for kind in ("meanshapes", "qualitative", "evolution", "weights"):
-                    save_png(grid_image([[np.ones((3, 8, 8))]], [note[:18]]), tmp / figure_name(kind, name))
+                    save_png(
+                        grid_image([[np.ones((3, 8, 8))]], [note[:18]]),
+                        tmp / figure_name(kind, name),
+                    )
                 continue
             with np.load(npz) as z:
                 arrays = {k: z[k] for k in z.files}
             meanshape_figure(arrays, tmp / figure_name("meanshapes", name), name)
             qualitative_figure(arrays, tmp / figure_name("qualitative", name))
             weights_figure(arrays, tmp / figure_name("weights", name), name)
-            if not evolution_figure(MODELS / name, tmp / figure_name("evolution", name)):
-                save_png(grid_image([[np.ones((3, 8, 8))]], ["no artifacts"]), tmp / figure_name("evolution", name))
+            if not evolution_figure(
+                MODELS / name, tmp / figure_name("evolution", name)
+            ):
+                save_png(
+                    grid_image([[np.ones((3, 8, 8))]], ["no artifacts"]),
+                    tmp / figure_name("evolution", name),
+                )
     print(f"wrote {len(list(FIGURES.glob('*.png')))} figures to {FIGURES}")
 
 

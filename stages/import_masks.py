@@ -32,13 +32,23 @@ def main(key: str) -> None:
             chain = gt_mask_chain(params.data.real)
         else:
             masks = collection / "masks" / source
-        meta = import_masks(collection, source, detect_mask_format(masks), masks, DATA / "masks" / key,
-                            chain=chain, on_bad_record=params.data.on_bad_record, progress=True)
+        meta = import_masks(
+            collection,
+            source,
+            detect_mask_format(masks),
+            masks,
+            DATA / "masks" / key,
+            chain=chain,
+            on_bad_record=params.data.on_bad_record,
+            progress=True,
+        )
     except DataError as e:
         raise SystemExit(f"error: {e}") from None
     won = f", won {meta['won']}" if chain else ""
-    print(f"import_masks@{key}: {meta['written']} of {meta['objects']} written{won}, "
-          f"dropped {meta['dropped']}")
+    print(
+        f"import_masks@{key}: {meta['written']} of {meta['objects']} written{won}, "
+        f"dropped {meta['dropped']}"
+    )
 
 
 if __name__ == "__main__":

@@ -17,9 +17,15 @@ def main(key: str) -> None:
     params = params_or_exit()
     dataset, source = split_mask_set(key)
     try:
-        meta = preprocess(DATA / "source" / dataset, DATA / "masks" / key, DATA / "preprocessed" / key,
-                          params.preprocess.image_size, params.preprocess.pad_factor,
-                          on_bad_record=params.data.on_bad_record, mask_source=source)
+        meta = preprocess(
+            DATA / "source" / dataset,
+            DATA / "masks" / key,
+            DATA / "preprocessed" / key,
+            params.preprocess.image_size,
+            params.preprocess.pad_factor,
+            on_bad_record=params.data.on_bad_record,
+            mask_source=source,
+        )
     except DataError as e:
         raise SystemExit(f"error: {e}") from None
     crops = ", ".join(f"{split} {m['total']}" for split, m in meta.items())

@@ -18,7 +18,10 @@ def main(family: str) -> None:
     out = DATA / "synth" / family
     if params.data.source != "synthetic":
         with atomic_dir(out) as tmp:
-            write_json(tmp / "meta.json", {"skipped": "data.source is real; see import@" + family})
+            write_json(
+                tmp / "meta.json",
+                {"skipped": "data.source is real; see import@" + family},
+            )
         return
     meta = generate(out, family, params.data.synth)
     print(f"synth@{family}: {meta.get('counts', meta)}")

@@ -5,8 +5,14 @@ from __future__ import annotations
 import json
 
 from pipeline.atomic import atomic_dir, write_json
-from pipeline.tables import build_tables, summarize_claims, to_csv, to_latex, to_markdown
 from pipeline.reports import write_reports_readme
+from pipeline.tables import (
+    build_tables,
+    summarize_claims,
+    to_csv,
+    to_latex,
+    to_markdown,
+)
 from stages.common import REPORTS, params_or_exit
 from stages.tracking import stage_run
 

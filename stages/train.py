@@ -14,7 +14,14 @@ import torch
 from pipeline.atomic import write_json
 from pipeline.data.loader import CropDataset
 from pipeline.scalars import flat_numbers
-from pipeline.settings import alias_of, experiment_of, mask_set, tables_of, uses_imagenet, write_alias
+from pipeline.settings import (
+    alias_of,
+    experiment_of,
+    mask_set,
+    tables_of,
+    uses_imagenet,
+    write_alias,
+)
 from pipeline.train import fit
 from stages.common import DATA, MODELS, REPORTS, params_or_exit
 from stages.tracking import stage_run
@@ -31,9 +38,13 @@ def main(name: str) -> None:
         write_alias(out, twin)
         write_json(plots, [])
         tags = {"mcmr.setting": name, "mcmr.alias_of": twin}
-        with stage_run(experiment_of(name), name, f"train@{name}", digest, tags=tags) as mlflow:
+        with stage_run(
+            experiment_of(name), name, f"train@{name}", digest, tags=tags
+        ) as mlflow:
             mlflow.log_params({"alias_of": twin, "pretrained_used": False})
-        print(f"train@{name}: same run as {twin} (no ImageNet weights); nothing to train")
+        print(
+            f"train@{name}: same run as {twin} (no ImageNet weights); nothing to train"
+        )
         return
     stamp = out / "params_digest.txt"
     if out.exists() and (not stamp.exists() or stamp.read_text().strip() != digest):
@@ -42,28 +53,75 @@ def main(name: str) -> None:
     stamp.write_text(digest + "\n")
     folder = DATA / "preprocessed" / mask_set(setting)
     pp, tp = params.preprocess, params.train
-    train_ds = CropDataset(folder, "train", setting.classes, augment=True, jitter_factor=pp.jitter_factor,
-                           flip_probability=pp.flip_probability, seed=tp.seed)
+    train_ds = CropDataset(
+        folder,
+        "train",
+        setting.classes,
+        augment=True,
+        jitter_factor=pp.jitter_factor,
+        flip_probability=pp.flip_probability,
+        seed=tp.seed,
+    )
     val_ds = CropDataset(folder, "val", setting.classes)
-    val_ds = val_ds if len(val_ds) else None  # tiny profiles can have an empty val split
+    val_ds = (
+        val_ds if len(val_ds) else None
+    )  # tiny profiles can have an empty val split
     device = "cuda" if torch.cuda.is_available() else "cpu"
     tags = {"mcmr.setting": name, "mcmr.tables": ",".join(tables_of(name))}
-    with stage_run(experiment_of(name), name, f"train@{name}", digest, tags=tags) as mlflow:
-        mlflow.log_params({**params.flat(), **{f"setting.{k}": v for k, v in params.to_dict()["settings"][name].items()},
-                           "pretrained_used": uses_imagenet(setting, params),
-                           "percept_enabled": params.loss.vgg_weights is not None})
+    with stage_run(
+        experiment_of(name), name, f"train@{name}", digest, tags=tags
+    ) as mlflow:
+        mlflow.log_params(
+            {
+                **params.flat(),
+                **{
+                    f"setting.{k}": v
+                    for k, v in params.to_dict()["settings"][name].items()
+                },
+                "pretrained_used": uses_imagenet(setting, params),
+                "percept_enabled": params.loss.vgg_weights is not None,
+            }
+        )
         result = fit(
-            train_ds, val_ds, setting, params.model, params.loss_weights(setting.dataset), params.loss, tp,
-            pp.image_size, out,
-            log_metrics=lambda m, step: mlflow.log_metrics(flat_numbers(m, keep_nan=True), step=step),
-            log_artifact=lambda p: mlflow.log_artifact(str(p), artifact_path="training"),
-            resume=True, device=device, params_dict={"params": params.to_dict(), "setting": name},
+            train_ds,
+            val_ds,
+            setting,
+            params.model,
+            params.loss_weights(setting.dataset),
+            params.loss,
+            tp,
+            pp.image_size,
+            out,
+            log_metrics=lambda m, step: mlflow.log_metrics(
+                flat_numbers(m, keep_nan=True), step=step
+            ),
+            log_artifact=lambda p: mlflow.log_artifact(
+                str(p), artifact_path="training"
+            ),
+            resume=True,
+            device=device,
+            params_dict={"params": params.to_dict(), "setting": name},
         )
         mlflow.log_artifact(str(result.checkpoint), artifact_path="checkpoint")
-    write_json(plots, [{"epoch": h.get("epoch"), **flat_numbers(h, keep_nan=True)} for h in result.history])
-    write_json(out / "train_summary.json", {"epochs": result.epochs, "steps": result.steps, "level": result.level,
-                                             "resumed_from": result.resumed_from})
-    print(f"train@{name}: {result.epochs} epochs, {result.steps} steps, level {result.level}")
+    write_json(
+        plots,
+        [
+            {"epoch": h.get("epoch"), **flat_numbers(h, keep_nan=True)}
+            for h in result.history
+        ],
+    )
+    write_json(
+        out / "train_summary.json",
+        {
+            "epochs": result.epochs,
+            "steps": result.steps,
+            "level": result.level,
+            "resumed_from": result.resumed_from,
+        },
+    )
+    print(
+        f"train@{name}: {result.epochs} epochs, {result.steps} steps, level {result.level}"
+    )
 
 
 if __name__ == "__main__":

@@ -12,8 +12,8 @@ from pipeline import config
 from pipeline.config import (
     DATASETS,
     MASK_SOURCES,
-    ParamsError,
     Params,
+    ParamsError,
     load_params,
     params_from_dict,
 )
@@ -44,7 +44,10 @@ def test_settings_cover_the_paper_tables():
     p = load_params(ROOT / "params.yaml")
     s = p.settings
     assert s["aeroplane_n8"].meanshapes == 8 and s["car_n10"].meanshapes == 10
-    assert s["auto4_n4_l3"].subdivision == (3, 3) and s["auto4_n4"].subdivision == (3, 4)
+    assert s["auto4_n4_l3"].subdivision == (3, 3) and s["auto4_n4"].subdivision == (
+        3,
+        4,
+    )
     assert {s[f"cub_n{n}"].meanshapes for n in (1, 10, 14, 18)} == {1, 10, 14, 18}
     assert s["aerocar_n2_maskrcnn"].masks == "maskrcnn"
     assert not s["auto4_n4_scratch"].pretrained
@@ -71,13 +74,29 @@ def _with(path, value):
         ("train.epochs", "ten", r"train\.epochs: expected int, got str"),
         ("train.lr", True, r"train\.lr: expected float, got bool"),
         ("data.source", "imagenet", r"data\.source: expected one of"),
-        ("settings.cub_n1.meanshapes", 0, r"settings\.cub_n1\.meanshapes: must be >= 1"),
+        (
+            "settings.cub_n1.meanshapes",
+            0,
+            r"settings\.cub_n1\.meanshapes: must be >= 1",
+        ),
         ("settings.cub_n1.colour", 1, r"settings\.cub_n1\.colour: unknown key"),
         ("profile", "gpu", r"profile: expected one of"),
         ("loss.p3d.mask", None, r"loss\.p3d\.mask: expected float, got NoneType"),
-        ("settings.cub_n1.dataset", "imagenet", r"settings\.cub_n1\.dataset: expected one of \['p3d', 'cub'\]"),
-        ("settings.cub_n1.masks", "sam", r"settings\.cub_n1\.masks: expected one of \['pointrend'"),
-        ("data.real.maskrcnn_weights", None, r"data\.real\.maskrcnn_weights: unknown key"),
+        (
+            "settings.cub_n1.dataset",
+            "imagenet",
+            r"settings\.cub_n1\.dataset: expected one of \['p3d', 'cub'\]",
+        ),
+        (
+            "settings.cub_n1.masks",
+            "sam",
+            r"settings\.cub_n1\.masks: expected one of \['pointrend'",
+        ),
+        (
+            "data.real.maskrcnn_weights",
+            None,
+            r"data\.real\.maskrcnn_weights: unknown key",
+        ),
     ],
 )
 def test_bad_params_name_the_key(path, value, message):
@@ -107,7 +126,9 @@ def test_a_missing_key_is_named(path):
     for k in parents:
         node = node[k]
     del node[leaf]
-    with pytest.raises(ParamsError, match=rf"{path.replace('.', '[.]')}: missing required key"):
+    with pytest.raises(
+        ParamsError, match=rf"{path.replace('.', '[.]')}: missing required key"
+    ):
         params_from_dict(raw, src="params.yaml")
 
 
@@ -123,12 +144,18 @@ def _sections(cls=Params, seen=None):
 
 def test_params_yaml_is_the_only_source_of_defaults():
     sections = _sections()
-    assert {c.__name__ for c in sections} >= {"Params", "Setting", "TrainParams", "LossWeights"}
+    assert {c.__name__ for c in sections} >= {
+        "Params",
+        "Setting",
+        "TrainParams",
+        "LossWeights",
+    }
     with_default = [
         f"{c.__name__}.{f.name}"
         for c in sections
         for f in dataclasses.fields(c)
-        if f.default is not dataclasses.MISSING or f.default_factory is not dataclasses.MISSING
+        if f.default is not dataclasses.MISSING
+        or f.default_factory is not dataclasses.MISSING
     ]
     assert with_default == []
 
@@ -139,7 +166,9 @@ def test_dataset_names_come_from_config():
     for stage in ("synth", "import"):
         assert tuple(dvc["stages"][stage]["foreach"]) == DATASETS, stage
     for key, mask_set in dvc["vars"][0]["mask_sets"].items():
-        assert mask_set["dataset"] in DATASETS and mask_set["masks"] in MASK_SOURCES, key
+        assert mask_set["dataset"] in DATASETS and mask_set["masks"] in MASK_SOURCES, (
+            key
+        )
         assert key == f"{mask_set['dataset']}-{mask_set['masks']}"
     p = load_params(ROOT / "params.yaml")
     assert p.loss_weights("cub") is p.loss.cub

@@ -164,7 +164,11 @@ def module_file(name: str, root: Path = ROOT) -> Path | None:
 def _is_empty(path: Path) -> bool:
     """No statement but a docstring: importing the file runs nothing."""
     body = ast.parse(path.read_text()).body
-    if body and isinstance(body[0], ast.Expr) and isinstance(body[0].value, ast.Constant):
+    if (
+        body
+        and isinstance(body[0], ast.Expr)
+        and isinstance(body[0].value, ast.Constant)
+    ):
         body = body[1:]
     return not body
 
@@ -201,7 +205,11 @@ def imported_modules(path: Path, root: Path = ROOT) -> list[tuple[str, bool]]:
             subs: list[str] = []
         elif isinstance(node, ast.ImportFrom):
             if node.level:
-                up = package[: len(package) - (node.level - 1)] if node.level > 1 else package
+                up = (
+                    package[: len(package) - (node.level - 1)]
+                    if node.level > 1
+                    else package
+                )
                 base = ".".join(up + ([node.module] if node.module else []))
             else:
                 base = node.module or ""
@@ -257,7 +265,9 @@ def import_closure(script: str, root: Path = ROOT) -> Closure:
                 parent[trel] = rel
             todo.append(target)
     # an empty __init__.py runs nothing: editing its docstring changes no output
-    files = {f for f in files if not (f.endswith("__init__.py") and _is_empty(root / f))}
+    files = {
+        f for f in files if not (f.endswith("__init__.py") and _is_empty(root / f))
+    }
     return Closure(files, parent, sorted(set(unresolved)))
 
 
@@ -271,7 +281,9 @@ def import_chain(closure: Closure, file: str) -> str:
 
 def covered(path: str, deps: Iterable[str]) -> bool:
     """``path`` is a deps entry or lies in a folder that is one."""
-    return any(path == d.rstrip("/") or path.startswith(d.rstrip("/") + "/") for d in deps)
+    return any(
+        path == d.rstrip("/") or path.startswith(d.rstrip("/") + "/") for d in deps
+    )
 
 
 def is_data(dep: str) -> bool:
@@ -285,15 +297,23 @@ def deps_problems(stage: Stage, root: Path = ROOT) -> list[str]:
     problems = [f"{stage.name}: unresolved import {u}" for u in closure.unresolved]
     for f in sorted(closure.files):
         if not covered(f, stage.deps):
-            problems.append(f"{stage.name}: {f} is not in deps ({import_chain(closure, f)})")
+            problems.append(
+                f"{stage.name}: {f} is not in deps ({import_chain(closure, f)})"
+            )
     for d in stage.deps:
         if is_data(d):
             continue
         if not any(covered(f, [d]) for f in closure.files):
-            what = "no such path" if not (root / d).exists() else "nothing imported is in it"
+            what = (
+                "no such path"
+                if not (root / d).exists()
+                else "nothing imported is in it"
+            )
             problems.append(f"{stage.name}: stale dep {d} ({what})")
         if d.rstrip("/") in local_packages(root):
-            problems.append(f"{stage.name}: dep {d} is a whole package; name its layers")
+            problems.append(
+                f"{stage.name}: dep {d} is a whole package; name its layers"
+            )
     return problems
 
 
@@ -321,7 +341,12 @@ def _existing(path: str) -> str:
 
 def test_editing_the_tables_retrains_nothing():
     tables = _existing("pipeline/tables/fill.py")
-    hit = [s.name for g in ("train", "evaluate") for s in _stages(g) if covered(tables, s.deps)]
+    hit = [
+        s.name
+        for g in ("train", "evaluate")
+        for s in _stages(g)
+        if covered(tables, s.deps)
+    ]
     assert not hit, f"{tables} is in the deps of {hit}"
 
 
@@ -377,7 +402,9 @@ def test_closure_follows_every_kind_of_import(tmp_path):
         "pkg/sub/deep.py",
     }
     assert c.unresolved == ["st/run.py: imports pkg.missing"]
-    assert import_chain(c, "pkg/rel.py").endswith("pkg/a/b.py -> pkg/late.py -> pkg/rel.py")
+    assert import_chain(c, "pkg/rel.py").endswith(
+        "pkg/a/b.py -> pkg/late.py -> pkg/rel.py"
+    )
     assert import_chain(c, "pkg/rel.py").startswith("st/run.py -> ")
 
 
@@ -393,7 +420,9 @@ def test_deps_problems_name_misses_and_stale_deps(tmp_path):
             "st/run.py": "from pkg.geo import cam\n",
         },
     )
-    ok = Stage("run", "run", "python -m st.run x", ["st/run.py", "pkg/geo", "data/x"], [], {})
+    ok = Stage(
+        "run", "run", "python -m st.run x", ["st/run.py", "pkg/geo", "data/x"], [], {}
+    )
     assert deps_problems(ok, root) == []
     miss = ok._replace(deps=["st/run.py", "pkg/tab.py", "pkg/gone.py"])
     got = deps_problems(miss, root)
@@ -443,4 +472,7 @@ def test_foreach_expansion_over_lists_mappings_and_params(tmp_path):
         "s3@r2": ("python -m m r2", [], ["rows.r2.ds", "top"]),
         "s4": ("python -m m", ["d/x"], []),
     }
-    assert stages[2].local == {"key": "a-x", "item": {"ds": "a"}} and stages[-1].local == {}
+    assert (
+        stages[2].local == {"key": "a-x", "item": {"ds": "a"}}
+        and stages[-1].local == {}
+    )

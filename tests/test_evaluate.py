@@ -19,10 +19,22 @@ from tests.conftest import repo_params
 @pytest.fixture(scope="module")
 def test_split(tmp_path_factory):
     root = tmp_path_factory.mktemp("eval")
-    sp = dataclasses.replace(repo_params().data.synth, image_height=64, image_width=80, p3d_per_subtype=1,
-                             test_fraction=1.0, val_fraction=0.0)
+    sp = dataclasses.replace(
+        repo_params().data.synth,
+        image_height=64,
+        image_width=80,
+        p3d_per_subtype=1,
+        test_fraction=1.0,
+        val_fraction=0.0,
+    )
     generate(root / "src", "p3d", sp, progress=False)
-    import_masks(root / "src", "pointrend", "png", root / "src" / "masks" / "pointrend", root / "masks")
+    import_masks(
+        root / "src",
+        "pointrend",
+        "png",
+        root / "src" / "masks" / "pointrend",
+        root / "masks",
+    )
     preprocess(root / "src", root / "masks", root / "pre", 64, 0.05, progress=False)
     return root
 
@@ -32,16 +44,28 @@ def test_evaluate_reports_every_metric(test_split):
     ds = CropDataset(test_split / "pre", "test", classes)
     assert len(ds) == 18  # one instance per sub-type: 8 + 10
     model = MCMR(num_meanshapes=2, image_size=64, texture_nf=4, deform_hidden=32)
-    params = dataclasses.replace(repo_params().eval, latency_repeats=1, qualitative_count=2)
+    params = dataclasses.replace(
+        repo_params().eval, latency_repeats=1, qualitative_count=2
+    )
     res = evaluate(model, ds, test_split / "src", classes, params, measure_perf=False)
     m = res.metrics
-    for key in ("mask_iou_pred_cam", "mask_iou_gt_cam", "ssim", "iou3d_surface", "iou3d_solid",
-                "cls_acc_majority", "cls_acc_hungarian"):
+    for key in (
+        "mask_iou_pred_cam",
+        "mask_iou_gt_cam",
+        "ssim",
+        "iou3d_surface",
+        "iou3d_solid",
+        "cls_acc_majority",
+        "cls_acc_hungarian",
+    ):
         assert 0.0 <= m[key] <= 1.0, key
     assert m["num_test"] == 18 and m["num_test_with_3d"] == 18
     assert set(m["per_class"]) == set(classes)
     assert m["fid"] is None and "Inception" in m["fid_reason"]
-    assert len(m["meanshape_mean_weight"]) == 2 and abs(sum(m["meanshape_mean_weight"]) - 1) < 1e-5
+    assert (
+        len(m["meanshape_mean_weight"]) == 2
+        and abs(sum(m["meanshape_mean_weight"]) - 1) < 1e-5
+    )
     assert 0 <= m["pose"]["rotation"] <= 180
     assert res.figures["meanshapes"].shape == (2, 5, 3, 96, 96)
     assert res.figures["q_textured"].shape == (2, 5, 3, 96, 96)
@@ -52,7 +76,9 @@ def test_figures_are_pngs(test_split, tmp_path):
     ds = CropDataset(test_split / "pre", "test", classes)
     model = MCMR(num_meanshapes=2, image_size=64, texture_nf=4, deform_hidden=32)
     params = dataclasses.replace(repo_params().eval, qualitative_count=2)
-    figs = evaluate(model, ds, test_split / "src", classes, params, measure_perf=False).figures
+    figs = evaluate(
+        model, ds, test_split / "src", classes, params, measure_perf=False
+    ).figures
     for fn, name in ((meanshape_figure, "m.png"), (weights_figure, "w.png")):
         fn(figs, tmp_path / name, "test")
     qualitative_figure(figs, tmp_path / "q.png")
@@ -64,7 +90,9 @@ def test_figures_are_pngs(test_split, tmp_path):
 
 
 def test_performance():
-    perf = measure_performance(MCMR(num_meanshapes=1, image_size=64), torch.device("cpu"), 1, image_size=64)
+    perf = measure_performance(
+        MCMR(num_meanshapes=1, image_size=64), torch.device("cpu"), 1, image_size=64
+    )
     assert abs(perf["params_m"] - perf["params_m_without_unused_fc"] - 0.513) < 1e-3
     assert perf["latency_ms_mean"] > 0 and "CPU" in perf["device"]
 
@@ -74,8 +102,12 @@ def test_evaluate_reports_the_best_mask_fit(test_split):
     ds = CropDataset(test_split / "pre", "test", classes)
     model = MCMR(num_meanshapes=2, image_size=64, texture_nf=4, deform_hidden=32)
     params = dataclasses.replace(repo_params().eval, qualitative_count=1)
-    m = evaluate(model, ds, test_split / "src", classes, params, measure_perf=False).metrics
-    assert 0.5 <= m["cls_acc_mask_fit"] <= 1.0  # majority mapping: at least the larger class
+    m = evaluate(
+        model, ds, test_split / "src", classes, params, measure_perf=False
+    ).metrics
+    assert (
+        0.5 <= m["cls_acc_mask_fit"] <= 1.0
+    )  # majority mapping: at least the larger class
     assert 0.0 <= m["selection_is_best_fit"] <= 1.0
     # The fits force each meanshape, so they do not depend on the head: a head saturated
     # on meanshape 0, then on 1, agrees with the best fit on complementary images.
@@ -86,8 +118,18 @@ def test_evaluate_reports_the_best_mask_fit(test_split):
     for i in range(2):
         with torch.no_grad():
             model.selector.net[-1].weight.zero_()
-            model.selector.net[-1].bias.copy_(torch.tensor([60.0, 0.0] if i == 0 else [0.0, 60.0]))
-        picks.append(evaluate(model, ds, test_split / "src", classes, params, measure_perf=False).metrics)
+            model.selector.net[-1].bias.copy_(
+                torch.tensor([60.0, 0.0] if i == 0 else [0.0, 60.0])
+            )
+        picks.append(
+            evaluate(
+                model, ds, test_split / "src", classes, params, measure_perf=False
+            ).metrics
+        )
     assert picks[0]["cls_acc_mask_fit"] == picks[1]["cls_acc_mask_fit"]
-    assert picks[0]["selection_is_best_fit"] + picks[1]["selection_is_best_fit"] == pytest.approx(1.0)
-    assert 0.0 < picks[0]["selection_is_best_fit"] < 1.0  # the perturbed meanshapes differ in fit
+    assert picks[0]["selection_is_best_fit"] + picks[1][
+        "selection_is_best_fit"
+    ] == pytest.approx(1.0)
+    assert (
+        0.0 < picks[0]["selection_is_best_fit"] < 1.0
+    )  # the perturbed meanshapes differ in fit

@@ -99,12 +99,19 @@ def test_pipeline_respects_layers():
 
 @pytest.mark.parametrize(
     "layer, name",
-    [("geometry", "pipeline.render"), ("data", "pipeline.model"), ("render", "numpy"),
-     ("metrics", "mlflow"), ("config", "pipeline.geometry")],
+    [
+        ("geometry", "pipeline.render"),
+        ("data", "pipeline.model"),
+        ("render", "numpy"),
+        ("metrics", "mlflow"),
+        ("config", "pipeline.geometry"),
+    ],
 )
 def test_checker_catches_violations(layer, name):
     assert check_file(PIPELINE / f"{layer}" / "x.py", layer, [name])
 
 
 def test_checker_accepts_allowed():
-    assert not check_file(PIPELINE / "model" / "x.py", "model", ["pipeline.render", "torch"])
+    assert not check_file(
+        PIPELINE / "model" / "x.py", "model", ["pipeline.render", "torch"]
+    )

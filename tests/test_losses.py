@@ -26,7 +26,6 @@ from pipeline.losses import (
 )
 from pipeline.model.pose import CameraPrediction
 from pipeline.render import SoftRasterizer, render_sigma
-
 from tests._train_worker import WEIGHTS
 
 W = WEIGHTS  # the paper's Pascal3D+ weights

@@ -198,9 +198,13 @@ def test_meanshape_lr_scale_moves_meanshapes_faster():
     assert [g["lr"] for g in opt.param_groups] == [1e-3, pytest.approx(1e-2)]
     assert opt.param_groups[1]["params"] == [model.meanshapes]
     n_all = sum(1 for p in model.parameters() if p.requires_grad)
-    assert sum(len(g["params"]) for g in opt.param_groups) == n_all  # each parameter once
+    assert (
+        sum(len(g["params"]) for g in opt.param_groups) == n_all
+    )  # each parameter once
     before = model.meanshapes.detach().clone()
     model.meanshapes.grad = torch.ones_like(model.meanshapes)
     opt.step()
     # Adam's first step moves each coordinate by its group's LR
-    assert torch.allclose(before - model.meanshapes.detach(), torch.full_like(before, 1e-2), atol=1e-6)
+    assert torch.allclose(
+        before - model.meanshapes.detach(), torch.full_like(before, 1e-2), atol=1e-6
+    )

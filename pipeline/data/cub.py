@@ -61,11 +61,11 @@ import numpy as np
 import torch
 
 from pipeline.atomic import atomic_dir, write_json
+from pipeline.data.boxes import apply_bbox_rule
 from pipeline.data.errors import DataError
 from pipeline.data.images import image_size, write_mask
 from pipeline.data.importer import Camera, CollectionWriter, SourceRow, parse_splits
 from pipeline.data.manifest import check_bbox, check_camera
-
 from pipeline.data.matlab import (
     as_array,
     as_float,
@@ -75,7 +75,6 @@ from pipeline.data.matlab import (
     load_mat,
     matlab_box_to_continuous,
 )
-from pipeline.data.boxes import apply_bbox_rule
 from pipeline.data.schema import FORMAT_VERSION
 from pipeline.geometry.quaternion import matrix_to_quaternion
 

@@ -164,7 +164,7 @@ def open_user_image(path: str | os.PathLike, what: str = "image") -> Image.Image
                 raise _user_error(
                     path,
                     f"{what} too large ({im.width} x {im.height} > {MAX_PIXELS} "
-                    "pixels); downscale it first"
+                    "pixels); downscale it first",
                 )
             im.load()
             out = ImageOps.exif_transpose(im)

@@ -13,8 +13,8 @@ from typing import Any
 
 import pandas as pd
 
-from pipeline.data.schema import FORMAT_VERSION, SOURCE_COLUMNS
 from pipeline.data.errors import DataError
+from pipeline.data.schema import FORMAT_VERSION, SOURCE_COLUMNS
 
 
 def check_bbox(

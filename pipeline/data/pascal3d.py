@@ -91,6 +91,7 @@ import pandas as pd
 import torch
 
 from pipeline.atomic import atomic_dir, write_json
+from pipeline.data.boxes import apply_bbox_rule
 from pipeline.data.errors import DataError
 from pipeline.data.images import image_size, read_mask
 from pipeline.data.importer import Camera, CollectionWriter, SourceRow, parse_splits
@@ -105,7 +106,6 @@ from pipeline.data.matlab import (
     load_mat,
     matlab_box_to_continuous,
 )
-from pipeline.data.boxes import apply_bbox_rule
 from pipeline.data.schema import P3D_CLASSES
 from pipeline.geometry.quaternion import matrix_to_quaternion
 

@@ -43,6 +43,7 @@ import torch
 from PIL import Image
 
 from pipeline.atomic import AtomicDir, write_json
+from pipeline.data.boxes import apply_bbox_rule, crop_square, square_box
 from pipeline.data.errors import BadRecords, DataError, read_json
 from pipeline.data.images import open_image, read_mask
 from pipeline.data.manifest import (
@@ -53,7 +54,6 @@ from pipeline.data.manifest import (
     resolve_image,
     write_manifest,
 )
-from pipeline.data.boxes import apply_bbox_rule, crop_square, square_box
 from pipeline.data.schema import CROP_COLUMNS, FORMAT_VERSION, SOURCE_COLUMNS, SPLITS
 from pipeline.geometry.camera import crop_camera
 

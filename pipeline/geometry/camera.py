@@ -21,7 +21,9 @@ from pipeline.geometry.checks import check_shape
 from pipeline.geometry.quaternion import quaternion_to_matrix
 
 
-def project(verts: torch.Tensor, s: torch.Tensor, t: torch.Tensor, q: torch.Tensor) -> torch.Tensor:
+def project(
+    verts: torch.Tensor, s: torch.Tensor, t: torch.Tensor, q: torch.Tensor
+) -> torch.Tensor:
     """Weak-perspective projection of canonical-frame vertices.
 
     Args:
@@ -65,7 +67,9 @@ def flip_camera(s: torch.Tensor, t: torch.Tensor, q: torch.Tensor):
     return s, t * t.new_tensor([-1.0, 1.0]), q * q.new_tensor([1.0, 1.0, -1.0, -1.0])
 
 
-def pixel_centers(height: int, width: int, device=None, dtype=torch.float32) -> torch.Tensor:
+def pixel_centers(
+    height: int, width: int, device=None, dtype=torch.float32
+) -> torch.Tensor:
     """Normalised coordinates of every pixel centre.
 
     Args:

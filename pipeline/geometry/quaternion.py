@@ -49,15 +49,18 @@ def matrix_to_quaternion(R: torch.Tensor) -> torch.Tensor:
     m10, m11, m12 = m[..., 1, 0], m[..., 1, 1], m[..., 1, 2]
     m20, m21, m22 = m[..., 2, 0], m[..., 2, 1], m[..., 2, 2]
     # Symmetric 4x4 whose top eigenvector is the quaternion (w, x, y, z).
-    K = torch.stack(
-        [
-            torch.stack([m00 + m11 + m22, m21 - m12, m02 - m20, m10 - m01], -1),
-            torch.stack([m21 - m12, m00 - m11 - m22, m01 + m10, m02 + m20], -1),
-            torch.stack([m02 - m20, m01 + m10, m11 - m00 - m22, m12 + m21], -1),
-            torch.stack([m10 - m01, m02 + m20, m12 + m21, m22 - m00 - m11], -1),
-        ],
-        -2,
-    ) / 3.0
+    K = (
+        torch.stack(
+            [
+                torch.stack([m00 + m11 + m22, m21 - m12, m02 - m20, m10 - m01], -1),
+                torch.stack([m21 - m12, m00 - m11 - m22, m01 + m10, m02 + m20], -1),
+                torch.stack([m02 - m20, m01 + m10, m11 - m00 - m22, m12 + m21], -1),
+                torch.stack([m10 - m01, m02 + m20, m12 + m21, m22 - m00 - m11], -1),
+            ],
+            -2,
+        )
+        / 3.0
+    )
     _, vecs = torch.linalg.eigh(K)
     q = vecs[..., :, -1]
     q = torch.where(q[..., :1] < 0, -q, q)
@@ -153,7 +156,9 @@ def quaternion_from_euler(
     return torch.where(q[..., :1] < 0, -q, q)
 
 
-def quaternion_to_euler(q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+def quaternion_to_euler(
+    q: torch.Tensor,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Inverse of :func:`quaternion_from_euler`.
 
     Args:

@@ -9,7 +9,6 @@ import torch
 from PIL import Image
 
 from pipeline.data.errors import DataError
-from pipeline.data.manifest import manifest_frame
 from pipeline.data.loader import (
     CropDataset,
     class_names,
@@ -17,6 +16,7 @@ from pipeline.data.loader import (
     jitter_crop,
     load_manifest,
 )
+from pipeline.data.manifest import manifest_frame
 from pipeline.data.preprocess import preprocess
 from pipeline.geometry import quaternion_to_matrix
 

@@ -432,7 +432,9 @@ def test_backward_frees_its_state_without_the_cyclic_gc():
         for _ in range(3):
             v = (verts * 0.5)[None].clone().requires_grad_(True)
             colors = torch.rand(1, faces.shape[0], 3, requires_grad=True)
-            out = soft_rasterize(v, faces, face_colors=colors, image_size=16, sigma=1e-3)
+            out = soft_rasterize(
+                v, faces, face_colors=colors, image_size=16, sigma=1e-3
+            )
             (out.alpha.sum() + out.rgb.sum()).backward()
             del out, v, colors
         kept = (rasterize_mod._ForwardPairs, rasterize_mod._Blend)

@@ -26,8 +26,12 @@ pytestmark = pytest.mark.slow
 
 
 def _run(cmd, cwd, env, timeout=900):
-    out = subprocess.run(cmd, cwd=cwd, env=env, capture_output=True, text=True, timeout=timeout)
-    assert out.returncode == 0, f"{' '.join(cmd)} failed:\n{out.stdout[-4000:]}\n{out.stderr[-6000:]}"
+    out = subprocess.run(
+        cmd, cwd=cwd, env=env, capture_output=True, text=True, timeout=timeout
+    )
+    assert out.returncode == 0, (
+        f"{' '.join(cmd)} failed:\n{out.stdout[-4000:]}\n{out.stderr[-6000:]}"
+    )
     return out.stdout
 
 
@@ -36,17 +40,28 @@ def repo(tmp_path_factory):
     if shutil.which("git") is None or not (BIN / "dvc").exists():
         pytest.skip("needs git and dvc in the venv")
     dst = tmp_path_factory.mktemp("repro") / "repo"
-    files = subprocess.run(["git", "ls-files", "--cached", "--others", "--exclude-standard"], cwd=ROOT,
-                           capture_output=True, text=True, check=True).stdout.split()
+    files = subprocess.run(
+        ["git", "ls-files", "--cached", "--others", "--exclude-standard"],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        check=True,
+    ).stdout.split()
     for f in files:
         src = ROOT / f
         if src.is_file():
             (dst / f).parent.mkdir(parents=True, exist_ok=True)
             shutil.copy2(src, dst / f)
-    env = {**os.environ, "PATH": f"{BIN}:{os.environ['PATH']}", "OMP_NUM_THREADS": "1",
-           "MLFLOW_TRACKING_URI": f"sqlite:///{dst / 'mlflow.db'}", "GIT_AUTHOR_NAME": "ci",
-           "GIT_AUTHOR_EMAIL": "ci@example.invalid", "GIT_COMMITTER_NAME": "ci",
-           "GIT_COMMITTER_EMAIL": "ci@example.invalid"}
+    env = {
+        **os.environ,
+        "PATH": f"{BIN}:{os.environ['PATH']}",
+        "OMP_NUM_THREADS": "1",
+        "MLFLOW_TRACKING_URI": f"sqlite:///{dst / 'mlflow.db'}",
+        "GIT_AUTHOR_NAME": "ci",
+        "GIT_AUTHOR_EMAIL": "ci@example.invalid",
+        "GIT_COMMITTER_NAME": "ci",
+        "GIT_COMMITTER_EMAIL": "ci@example.invalid",
+    }
     env.pop("MCMR_ARTIFACT_ROOT", None)
     _run(["git", "init", "-q"], dst, env)
     _run([str(BIN / "python"), "-m", "pipeline", "profile", "tiny"], dst, env)
@@ -89,12 +104,19 @@ def test_second_repro_is_noop_and_edits_are_local(repo):
     status = json.loads(_run([str(BIN / "dvc"), "status", "--json"], dst, env) or "{}")
     assert status == {}, status
     text = (dst / "params.yaml").read_text()
-    edited = text.replace('description: "Table 4, 2 classes, 1 meanshape"',
-                          'description: "Table 4, 2 classes, 1 meanshape (edited)"')
+    edited = text.replace(
+        'description: "Table 4, 2 classes, 1 meanshape"',
+        'description: "Table 4, 2 classes, 1 meanshape (edited)"',
+    )
     assert edited != text
     (dst / "params.yaml").write_text(edited)
     status = json.loads(_run([str(BIN / "dvc"), "status", "--json"], dst, env) or "{}")
     (dst / "params.yaml").write_text(text)
     changed = set(status)
     assert {"train@aerocar_n1", "evaluate@aerocar_n1"} <= changed
-    assert changed <= {"train@aerocar_n1", "evaluate@aerocar_n1", "tables", "figures"}, changed
+    assert changed <= {
+        "train@aerocar_n1",
+        "evaluate@aerocar_n1",
+        "tables",
+        "figures",
+    }, changed

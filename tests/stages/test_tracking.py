@@ -159,9 +159,13 @@ def test_bad_arguments():
 def test_new_run_closes_the_stages_stale_running_runs(store):
     client, _ = store
     exp = client.create_experiment("t_stale")
-    stale = client.create_run(exp, tags={"mcmr.dvc_stage": "train@cub_n1"})  # never closed
+    stale = client.create_run(
+        exp, tags={"mcmr.dvc_stage": "train@cub_n1"}
+    )  # never closed
     other = client.create_run(exp, tags={"mcmr.dvc_stage": "train@cub_n14"})
-    with tracking.stage_run("t_stale", "cub_n1", "train@cub_n1", "h1", setting="cub_n1") as m:
+    with tracking.stage_run(
+        "t_stale", "cub_n1", "train@cub_n1", "h1", setting="cub_n1"
+    ) as m:
         new_id = m.active_run().info.run_id
     assert client.get_run(stale.info.run_id).info.status == "KILLED"
     assert client.get_run(other.info.run_id).info.status == "RUNNING"  # another stage's

@@ -20,7 +20,6 @@ from pipeline.data.masks.formats import (
     open_reader,
     rasterize_polygons,
 )
-from pipeline.data.rle import encode_rle
 from pipeline.data.masks.importer import (
     GT_MASK_KEYS,
     SOURCES,
@@ -33,6 +32,7 @@ from pipeline.data.masks.rules import (
     contained_instance,
     voc_object_mask,
 )
+from pipeline.data.rle import encode_rle
 
 __all__ = [
     "COCO_NAMES",

@@ -50,10 +50,14 @@ from typing import Any
 
 import numpy as np
 
-from pipeline.data.rle import decode_rle
 from pipeline.data.errors import DataError, read_json
 from pipeline.data.images import read_mask
 from pipeline.data.manifest import resolve_image
+from pipeline.data.masks.rules import (
+    choose_instance,
+    contained_instance,
+    voc_object_mask,
+)
 from pipeline.data.matlab import (
     as_array,
     as_float,
@@ -62,11 +66,7 @@ from pipeline.data.matlab import (
     has_field,
     load_mat,
 )
-from pipeline.data.masks.rules import (
-    choose_instance,
-    contained_instance,
-    voc_object_mask,
-)
+from pipeline.data.rle import decode_rle
 
 # PASCAL VOC class indices (SegmentationClass palette index).
 VOC_CLASSES = (

@@ -64,10 +64,10 @@ from PIL import Image
 from tqdm import tqdm
 
 from pipeline.atomic import atomic_dir
-from pipeline.data.manifest import manifest_frame, write_manifest
 from pipeline.config import SynthParams
 from pipeline.data import schema
 from pipeline.data.boxes import mask_bbox
+from pipeline.data.manifest import manifest_frame, write_manifest
 from pipeline.data.rle import encode_rle
 from pipeline.data.synth.birds import bird_colours, build_bird
 from pipeline.data.synth.parts import Shape, assemble

@@ -2,9 +2,8 @@
 
 from __future__ import annotations
 
-from dataclasses import replace
-
 import json
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -120,11 +119,15 @@ def test_gt_mask_chain_from_params(tmp_path):
     voc, sbd, cmr = (str(d) for _, d in chain)
     got = gt_mask_chain(replace(repo_params().data.real, cmr_masks=cmr, voc_root=voc))
     assert got == [("voc", chain[0][1]), ("cmr", chain[2][1])]  # VOC > SBD > CMR
-    assert [f for f, _ in gt_mask_chain(replace(repo_params().data.real, sbd_root=sbd))] == ["hariharan"]
+    assert [
+        f for f, _ in gt_mask_chain(replace(repo_params().data.real, sbd_root=sbd))
+    ] == ["hariharan"]
     with pytest.raises(
         DataError, match=r"/missing: field data\.real\.voc_root: folder does not exist"
     ):
-        gt_mask_chain(replace(repo_params().data.real, voc_root=str(tmp_path / "missing")))
+        gt_mask_chain(
+            replace(repo_params().data.real, voc_root=str(tmp_path / "missing"))
+        )
     with pytest.raises(
         DataError, match=r"pointrend: field data\.real\.sbd_root: neither SBD's inst/"
     ):

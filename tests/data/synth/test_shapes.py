@@ -107,7 +107,9 @@ def test_canonical_frame_is_y_down_front_minus_z():
     )  # y down: ground contact has max y
     assert light[:, 2].mean() < 0 < tail[:, 2].mean()
     # a bird: feet at max y, beak toward -z
-    bird = build_shape(groups("cub", repo_params().data.synth)[0], np.random.default_rng(2))
+    bird = build_shape(
+        groups("cub", repo_params().data.synth)[0], np.random.default_rng(2)
+    )
     beak = bird.verts[np.unique(bird.faces[bird.face_slot == "beak"])]
     legs = bird.verts[np.unique(bird.faces[bird.face_slot == "leg"])]
     assert beak[:, 2].mean() < 0 and legs[:, 1].mean() > 0.2
