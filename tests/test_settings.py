@@ -107,7 +107,10 @@ def test_twins_of_params_yaml():
 
 
 def _bird(**kw):
-    return Setting(dataset="cub", classes=("bird",), meanshapes=14, masks="gt", **kw)
+    fields = dict(subdivision=None, pretrained=True, description="")
+    return Setting(
+        dataset="cub", classes=("bird",), meanshapes=14, masks="gt", **{**fields, **kw}
+    )
 
 
 def test_twin_compares_the_whole_record_but_flag_and_description():
@@ -137,8 +140,13 @@ def test_a_new_field_takes_part_in_the_twin_relation():
     )
 
     def mk(**kw):
+        fields = dict(subdivision=None, pretrained=True, description="")
         return Knobbed(
-            dataset="cub", classes=("bird",), meanshapes=14, masks="gt", **kw
+            dataset="cub",
+            classes=("bird",),
+            meanshapes=14,
+            masks="gt",
+            **{**fields, **kw},
         )
 
     same = _with_settings(PARAMS, a=mk(), b=mk(pretrained=False))

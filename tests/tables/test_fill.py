@@ -113,6 +113,9 @@ def _bird(**kw):
             "classes": ("bird",),
             "meanshapes": 14,
             "masks": "gt",
+            "subdivision": (3, 3),
+            "pretrained": True,
+            "description": "",
             **kw,
         }
     )
@@ -156,8 +159,24 @@ def test_a_scratch_row_reuses_its_twin_by_the_registry_not_by_name():
 
 def test_per_class_columns_come_from_the_setting_that_trained_the_class():
     base = load_params(ROOT / "params.yaml")
-    car = Setting(dataset="p3d", classes=("car",), meanshapes=1)
-    plane = Setting(dataset="p3d", classes=("aeroplane",), meanshapes=1)
+    car = Setting(
+        dataset="p3d",
+        classes=("car",),
+        meanshapes=1,
+        masks="pointrend",
+        subdivision=(3, 3),
+        pretrained=True,
+        description="",
+    )
+    plane = Setting(
+        dataset="p3d",
+        classes=("aeroplane",),
+        meanshapes=1,
+        masks="pointrend",
+        subdivision=(3, 3),
+        pretrained=True,
+        description="",
+    )
     params = dataclasses.replace(base, settings={"p": plane, "c": car})
     spec = TableSpec(
         "t", "c", ("aeroplane", "car", AVG), (ours("r", "p", "c"),), per_class=IOU3D
