@@ -63,9 +63,8 @@ def main(name: str) -> None:
         seed=tp.seed,
     )
     val_ds = CropDataset(folder, "val", setting.classes)
-    val_ds = (
-        val_ds if len(val_ds) else None
-    )  # tiny profiles can have an empty val split
+    # tiny profiles can have an empty val split
+    val_ds = val_ds if len(val_ds) else None
     device = "cuda" if torch.cuda.is_available() else "cpu"
     tags = {"mcmr.setting": name, "mcmr.tables": ",".join(tables_of(name))}
     with stage_run(

@@ -168,15 +168,7 @@ def test_per_class_columns_come_from_the_setting_that_trained_the_class():
         pretrained=True,
         description="",
     )
-    plane = Setting(
-        dataset="p3d",
-        classes=("aeroplane",),
-        meanshapes=1,
-        masks="pointrend",
-        subdivision=(3, 3),
-        pretrained=True,
-        description="",
-    )
+    plane = dataclasses.replace(car, classes=("aeroplane",))
     params = dataclasses.replace(base, settings={"p": plane, "c": car})
     spec = TableSpec(
         "t", "c", ("aeroplane", "car", AVG), (ours("r", "p", "c"),), per_class=IOU3D
