@@ -2,7 +2,8 @@
 # synth -> import -> import_masks -> preprocess -> train@<setting> -> evaluate@<setting> -> tables, figures
 # deps: the stage's script and every repository module it imports, transitively (a layer
 # folder where the stage uses that layer), and nothing else; tests/test_dvc_graph.py checks
-# them against the imports.
+# them against the imports. params: exactly the keys the stage reads; the tiny-graph test
+# (tests/stages/test_repro_tiny.py) checks them against the keys each stage read.
 vars:
   - mask_sets:
       p3d-pointrend: {dataset: p3d, masks: pointrend}
@@ -49,7 +50,14 @@ stages:
         - pipeline/data/pascal3d.py
         - pipeline/geometry
         - data/synth/${item}
-      params: [profile, profiles, data.source, data.real, data.on_bad_record]
+      params:
+        - profile
+        - profiles
+        - data.source
+        - data.on_bad_record      # real data only, as the three roots
+        - data.real.cub_images
+        - data.real.cub_annotations
+        - data.real.pascal_root
       outs:
         - data/source/${item}
 
@@ -66,7 +74,15 @@ stages:
         - pipeline/data/io.py
         - pipeline/data/masks.py
         - data/source/${item.dataset}
-      params: [profile, profiles, data.source, data.real, data.on_bad_record]
+      params:
+        - profile
+        - profiles
+        - data.source
+        - data.on_bad_record
+        - data.real.pascal_masks  # real Pascal3D+ only: segmenter outputs, then
+        - data.real.voc_root      # the ground-truth chain VOC > SBD > CMR
+        - data.real.sbd_root
+        - data.real.cmr_masks
       outs:
         - data/masks/${key}
 
@@ -115,10 +131,23 @@ stages:
       params:
         - profile
         - profiles
-        - settings.${key}
-        - model
-        - loss
+        - settings.${key}.dataset # not the description: editing it retrains nothing
+        - settings.${key}.classes
+        - settings.${key}.masks
+        - settings.${key}.meanshapes
+        - settings.${key}.subdivision
+        - settings.${key}.pretrained
+        - model.nz_feat           # not model.ico_level: the setting's subdivision rules
+        - model.texture_size
+        - model.deform_hidden
+        - model.deform_dropout
+        - model.pose_dropout
+        - model.imagenet_weights
+        - loss.${item.dataset}
+        - loss.vgg_weights
+        - loss.flip_predictions
         - train
+        - preprocess.image_size
         - preprocess.jitter_factor
         - preprocess.flip_probability
       outs:
@@ -156,8 +185,13 @@ stages:
       params:
         - profile
         - profiles
+        - settings.${key}.dataset
+        - settings.${key}.classes
+        - settings.${key}.masks
+        - settings.${key}.pretrained
+        - model.imagenet_weights  # pretrained_used in the metrics
+        - loss.vgg_weights        # percept_enabled in the metrics
         - eval
-        - settings.${key}
       outs:
         - reports/eval/${key}
       metrics:
@@ -175,7 +209,8 @@ stages:
       - pipeline/tables.py
       - pipeline/reports.py
       - reports/metrics
-    params: [profile, profiles, settings, loss, model.imagenet_weights, data.source]
+    params: [profile, profiles, settings, loss.p3d, loss.cub, loss.vgg_weights,
+             model.imagenet_weights, data.source]
     outs:
       - reports/tables:
           cache: false
@@ -210,7 +245,7 @@ stages:
       - models
       - data/synth/p3d
       - data/synth/cub
-    params: [profile, profiles, settings]
+    params: [profile, profiles, settings, data.source]
     outs:
       - reports/figures:
           cache: false

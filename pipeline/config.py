@@ -7,16 +7,25 @@ naming the key path, e.g. ``params.yaml: train.epochs: expected int, got str``.
 The dataclasses carry types and validation only: every key, ``null`` ones
 included, must be present in the file (a missing key is an error naming its path),
 so ``params.yaml`` is the one place a value lives.
+
+When :func:`record_reads` is on, reading a field of a loaded params object records
+its dotted key (``train.lr``) in a process-wide set, :func:`recorded_reads`; this is
+how a test checks each stage's ``params:`` list in ``dvc.yaml``. Serializing
+(``to_dict``, ``flat``, ``digest``) and validation read through :func:`untraced`
+and do not count.
 """
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import dataclasses
 import hashlib
 import json
+import threading
 import types
 import typing
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal, Optional
@@ -34,8 +43,57 @@ class ParamsError(ValueError):
     """A params file that does not match the schema; the message names the key."""
 
 
+_reads: set[str] | None = None  # the keys read so far; None = not recording
+_pause = threading.local()  # .depth > 0 inside untraced()
+_PATH = "_params_path"  # per instance, not a field: the section's dotted key
+
+
+def record_reads(enabled: bool = True) -> None:
+    """Start (from an empty set) or stop recording which params keys are read."""
+    global _reads
+    _reads = set() if enabled else None
+
+
+def recorded_reads() -> list[str]:
+    """The dotted keys read since :func:`record_reads`, sorted.
+
+    A leaf read gives its key (``settings.cub_n1.classes``); reading a mapping of
+    sections itself (iterating ``settings``) gives the mapping's key (``settings``):
+    the reader depends on all of it. Reading a section alone records nothing.
+    """
+    return sorted(_reads or ())
+
+
+@contextlib.contextmanager
+def untraced() -> Iterator[None]:
+    """Reads inside the block are not recorded (serializing, logging, validating)."""
+    depth = getattr(_pause, "depth", 0)
+    _pause.depth = depth + 1
+    try:
+        yield
+    finally:
+        _pause.depth = depth
+
+
+class _Section:
+    """Base of the params dataclasses: records field reads while recording is on."""
+
+    def __getattribute__(self, name: str) -> Any:
+        value = object.__getattribute__(self, name)
+        if (
+            _reads is not None
+            and name in type(self).__dataclass_fields__
+            and not isinstance(value, _Section)
+            and not getattr(_pause, "depth", 0)
+        ):
+            path = object.__getattribute__(self, "__dict__").get(_PATH)
+            if path is not None:  # built by load_params, not by hand
+                _reads.add(f"{path}.{name}" if path else name)
+        return value
+
+
 @dataclass(frozen=True)
-class SynthParams:
+class SynthParams(_Section):
     """The synthetic benchmark (``pipeline/data/synth.py``)."""
 
     seed: int
@@ -50,7 +108,7 @@ class SynthParams:
 
 
 @dataclass(frozen=True)
-class RealDataParams:
+class RealDataParams(_Section):
     """Local roots of the real datasets (all null on the synthetic default)."""
 
     cub_images: Optional[str]  # .../CUB_200_2011
@@ -64,7 +122,7 @@ class RealDataParams:
 
 
 @dataclass(frozen=True)
-class DataParams:
+class DataParams(_Section):
     """Which data feed the pipeline and how bad records are handled."""
 
     source: Literal["synthetic", "real"]
@@ -74,7 +132,7 @@ class DataParams:
 
 
 @dataclass(frozen=True)
-class PreprocessParams:
+class PreprocessParams(_Section):
     """Square crops written once as packed arrays."""
 
     image_size: int
@@ -84,7 +142,7 @@ class PreprocessParams:
 
 
 @dataclass(frozen=True)
-class ModelParams:
+class ModelParams(_Section):
     """Architecture (supplementary architecture table)."""
 
     nz_feat: int
@@ -97,7 +155,7 @@ class ModelParams:
 
 
 @dataclass(frozen=True)
-class LossWeights:
+class LossWeights(_Section):
     """lambda_1 .. lambda_9 of the supplementary loss-weights table."""
 
     mask: float
@@ -112,7 +170,7 @@ class LossWeights:
 
 
 @dataclass(frozen=True)
-class LossParams:
+class LossParams(_Section):
     """Loss weights per dataset plus the perceptual backbone."""
 
     p3d: LossWeights
@@ -122,7 +180,7 @@ class LossParams:
 
 
 @dataclass(frozen=True)
-class TrainParams:
+class TrainParams(_Section):
     """Optimisation schedule; the profile scales epochs and data."""
 
     epochs: int
@@ -141,7 +199,7 @@ class TrainParams:
 
 
 @dataclass(frozen=True)
-class EvalParams:
+class EvalParams(_Section):
     """Evaluation protocol choices."""
 
     mask_threshold: float
@@ -153,7 +211,7 @@ class EvalParams:
 
 
 @dataclass(frozen=True)
-class Setting:
+class Setting(_Section):
     """One training setting = one row (or several) of the paper's tables."""
 
     dataset: str  # one of DATASETS
@@ -166,7 +224,7 @@ class Setting:
 
 
 @dataclass(frozen=True)
-class Params:
+class Params(_Section):
     """Everything in ``params.yaml`` after the profile is applied."""
 
     profile: Literal["tiny", "cpu", "paper"]
@@ -180,10 +238,14 @@ class Params:
     profiles: dict[str, dict[str, Any]]
 
     def setting(self, name: str) -> Setting:
-        """The named setting, or a ``KeyError`` listing the known names."""
-        if name not in self.settings:
-            raise KeyError(f"unknown setting {name!r}; known: {sorted(self.settings)}")
-        return self.settings[name]
+        """The named setting, or a ``KeyError`` listing the known names.
+
+        Only that setting's fields count as read, not the whole ``settings`` table.
+        """
+        settings = object.__getattribute__(self, "settings")
+        if name not in settings:
+            raise KeyError(f"unknown setting {name!r}; known: {sorted(settings)}")
+        return settings[name]
 
     def loss_weights(self, dataset: str) -> LossWeights:
         """Loss weights of a dataset family (one of :data:`DATASETS`)."""
@@ -192,8 +254,12 @@ class Params:
         return getattr(self.loss, dataset)
 
     def to_dict(self) -> dict[str, Any]:
-        """Plain nested dict (tuples as lists), for checkpoints and MLflow."""
-        return _plain(dataclasses.asdict(self))
+        """Plain nested dict (tuples as lists), for checkpoints and MLflow.
+
+        Not recorded as reads: storing or logging params is not using them.
+        """
+        with untraced():
+            return _plain(dataclasses.asdict(self))
 
     def flat(self) -> dict[str, Any]:
         """Dotted-key view, e.g. ``{"train.lr": 1e-4}``, without the settings table."""
@@ -290,7 +356,9 @@ def _build(cls: type, raw: dict, path: str, src: str) -> Any:
         if f.name not in raw:  # null values are written out, never left to a default
             raise ParamsError(f"{src}: {where}: missing required key")
         kwargs[f.name] = _convert(raw[f.name], hints[f.name], where, src)
-    return cls(**kwargs)
+    obj = cls(**kwargs)
+    object.__setattr__(obj, _PATH, path)  # the key prefix its field reads record
+    return obj
 
 
 def apply_overrides(raw: dict, overrides: dict[str, Any], src: str, profile: str) -> dict:
@@ -368,8 +436,9 @@ _SECTIONS = ("data", "preprocess", "model", "loss", "train", "eval")
 
 
 def _check_settings_and_build(raw: dict, src: str) -> Params:
-    params = _build(Params, raw, "", src)
-    _check_settings(params.settings, src)
+    with untraced():  # validation is not a stage reading params
+        params = _build(Params, raw, "", src)
+        _check_settings(params.settings, src)
     return params
 
 

@@ -1,22 +1,58 @@
-"""What every stage script shares: params loading with one-line errors, and the paths."""
+"""What every stage script shares: params loading with one-line errors, and the paths.
+
+With ``MCMR_PARAMS_TRACE=<dir>`` set, a stage records which params keys it reads and
+writes them at exit, sorted, to ``<dir>/<module>@<args>.json`` (for example
+``stages.train@cub_n1.json``); tests/stages/test_repro_tiny.py compares them with the
+stage's ``params:`` in dvc.yaml.
+"""
 
 from __future__ import annotations
 
+import atexit
+import os
 import sys
 from pathlib import Path
 
-from pipeline.config import Params, ParamsError, load_params
+from pipeline.atomic import write_json
+from pipeline.config import (
+    Params,
+    ParamsError,
+    load_params,
+    record_reads,
+    recorded_reads,
+)
 
 PARAMS = Path("params.yaml")
 DATA = Path("data")
 MODELS = Path("models")
 REPORTS = Path("reports")
+TRACE_ENV = "MCMR_PARAMS_TRACE"
+_traced: list[Path] = []  # the trace file of this process, once armed
 
 
 def params_or_exit(path: Path = PARAMS) -> Params:
     """Load params.yaml; on a schema error print one line naming the key and exit 2."""
     try:
-        return load_params(path)
+        params = load_params(path)
     except ParamsError as e:
         print(f"error: {e}", file=sys.stderr)
         raise SystemExit(2) from None
+    if os.environ.get(TRACE_ENV):
+        _trace_reads(Path(os.environ[TRACE_ENV]))
+    return params
+
+
+def stage_id(argv: list[str] | None = None) -> str:
+    """``<module>@<arg>@...`` of this process, e.g. ``stages.train@cub_n1``."""
+    argv = sys.argv if argv is None else argv
+    spec = getattr(sys.modules["__main__"], "__spec__", None)
+    module = spec.name if spec is not None else Path(argv[0]).stem
+    return "@".join([module, *argv[1:]])
+
+
+def _trace_reads(folder: Path) -> None:
+    if _traced:  # loaded twice: keep recording into the same set
+        return
+    _traced.append(folder / f"{stage_id()}.json")
+    record_reads()  # profile and profiles are read by load_params itself, not recorded
+    atexit.register(lambda: write_json(_traced[0], recorded_reads()))

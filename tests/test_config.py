@@ -1,5 +1,5 @@
 """params.yaml round trip, rejection of bad or missing keys with the key path named,
-and no second source of defaults."""
+no second source of defaults, and the recording of which keys are read."""
 
 import dataclasses
 import typing
@@ -16,6 +16,8 @@ from pipeline.config import (
     Params,
     load_params,
     params_from_dict,
+    record_reads,
+    recorded_reads,
 )
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -145,3 +147,46 @@ def test_dataset_names_come_from_config():
     assert p.loss_weights("cub") is p.loss.cub
     with pytest.raises(KeyError, match="unknown dataset 'imagenet'"):
         p.loss_weights("imagenet")
+
+
+def test_reads_are_recorded_with_their_dotted_keys():
+    try:
+        record_reads()
+        p = load_params(ROOT / "params.yaml")
+        assert recorded_reads() == []  # loading and validating read nothing
+        _ = p.to_dict(), p.flat(), p.digest()  # storing and logging are not reading
+        assert recorded_reads() == []
+        assert p.train.lr == 1e-3
+        _ = p.setting("cub_n1").classes, p.loss_weights("cub").mask
+        _ = p.data.synth  # a section alone: nothing until a field of it is read
+        assert recorded_reads() == ["loss.cub.mask", "settings.cub_n1.classes", "train.lr"]
+        _ = sorted(p.settings)  # the table itself: the reader depends on all of it
+        assert "settings" in recorded_reads()
+        record_reads()
+        q = dataclasses.replace(p.eval, latency_repeats=1)  # copies the other fields
+        assert recorded_reads() == [f"eval.{k}" for k in sorted(RAW["eval"]) if k != "latency_repeats"]
+        record_reads()
+        _ = q.voxel_resolution, q.latency_repeats  # built by hand: not traced
+        assert recorded_reads() == []
+    finally:
+        record_reads(False)
+    _ = p.train.lr
+    assert recorded_reads() == []
+
+
+def test_bad_profile_override_is_named():
+    raw = _with("profiles.tiny", {"train.epochs": "x"})
+    with pytest.raises(ParamsError, match=r"profile tiny.*train\.epochs: expected int"):
+        params_from_dict(raw)
+    raw = _with("profiles.tiny", {"bogus.x": 1})
+    with pytest.raises(ParamsError, match=r"profiles\.tiny\.bogus\.x: unknown section"):
+        params_from_dict(raw)
+
+
+def test_missing_file_and_bad_yaml(tmp_path):
+    with pytest.raises(ParamsError, match="cannot read"):
+        load_params(tmp_path / "none.yaml")
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("train: [1, 2\n")
+    with pytest.raises(ParamsError, match="invalid YAML"):
+        load_params(bad)

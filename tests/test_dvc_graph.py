@@ -9,7 +9,9 @@ script its ``cmd`` runs and every repository module that script imports, transit
 of the stage's deps. A code dep (anything outside data/, models/, reports/) under
 which no module of the closure lies is stale.
 
-The stage expansion is shared with tests/stages/test_repro_tiny.py.
+The stage expansion and :func:`compare_params` are shared with
+tests/stages/test_repro_tiny.py, which checks the ``params:`` lists against the keys
+each stage reads (recorded by pipeline/config.py).
 """
 
 from __future__ import annotations
@@ -27,6 +29,8 @@ import yaml
 
 ROOT = Path(__file__).resolve().parents[1]
 DATA_ROOTS = ("data", "models", "reports")  # deps there are data, not code
+# load_params reads these for every stage (the profile and its overrides).
+ALWAYS_READ = ("profile", "profiles")
 
 
 class Stage(NamedTuple):
@@ -164,7 +168,11 @@ def module_file(name: str, root: Path = ROOT) -> Path | None:
 def _is_empty(path: Path) -> bool:
     """No statement but a docstring: importing the file runs nothing."""
     body = ast.parse(path.read_text()).body
-    if body and isinstance(body[0], ast.Expr) and isinstance(body[0].value, ast.Constant):
+    if (
+        body
+        and isinstance(body[0], ast.Expr)
+        and isinstance(body[0].value, ast.Constant)
+    ):
         body = body[1:]
     return not body
 
@@ -201,7 +209,7 @@ def imported_modules(path: Path, root: Path = ROOT) -> list[tuple[str, bool]]:
             subs: list[str] = []
         elif isinstance(node, ast.ImportFrom):
             if node.level:
-                up = package[: len(package) - (node.level - 1)] if node.level > 1 else package
+                up = package[: len(package) - node.level + 1]  # `.` = this package
                 base = ".".join(up + ([node.module] if node.module else []))
             else:
                 base = node.module or ""
@@ -257,7 +265,9 @@ def import_closure(script: str, root: Path = ROOT) -> Closure:
                 parent[trel] = rel
             todo.append(target)
     # an empty __init__.py runs nothing: editing its docstring changes no output
-    files = {f for f in files if not (f.endswith("__init__.py") and _is_empty(root / f))}
+    files = {
+        f for f in files if not (f.endswith("__init__.py") and _is_empty(root / f))
+    }
     return Closure(files, parent, sorted(set(unresolved)))
 
 
@@ -271,7 +281,9 @@ def import_chain(closure: Closure, file: str) -> str:
 
 def covered(path: str, deps: Iterable[str]) -> bool:
     """``path`` is a deps entry or lies in a folder that is one."""
-    return any(path == d.rstrip("/") or path.startswith(d.rstrip("/") + "/") for d in deps)
+    return any(
+        path == d.rstrip("/") or path.startswith(d.rstrip("/") + "/") for d in deps
+    )
 
 
 def is_data(dep: str) -> bool:
@@ -285,16 +297,120 @@ def deps_problems(stage: Stage, root: Path = ROOT) -> list[str]:
     problems = [f"{stage.name}: unresolved import {u}" for u in closure.unresolved]
     for f in sorted(closure.files):
         if not covered(f, stage.deps):
-            problems.append(f"{stage.name}: {f} is not in deps ({import_chain(closure, f)})")
+            problems.append(
+                f"{stage.name}: {f} is not in deps ({import_chain(closure, f)})"
+            )
     for d in stage.deps:
         if is_data(d):
             continue
         if not any(covered(f, [d]) for f in closure.files):
-            what = "no such path" if not (root / d).exists() else "nothing imported is in it"
+            what = (
+                "no such path"
+                if not (root / d).exists()
+                else "nothing imported is in it"
+            )
             problems.append(f"{stage.name}: stale dep {d} ({what})")
         if d.rstrip("/") in local_packages(root):
-            problems.append(f"{stage.name}: dep {d} is a whole package; name its layers")
+            problems.append(
+                f"{stage.name}: dep {d} is a whole package; name its layers"
+            )
     return problems
+
+
+# --- params: declared (dvc.yaml) against read (recorded at run time) -------------
+
+
+def leaf_keys(raw: Mapping[str, Any], prefix: str = "") -> set[str]:
+    """Dotted leaf keys of a params mapping; ``profiles`` is one leaf (its overrides)."""
+    out: set[str] = set()
+    for k, v in raw.items():
+        key = f"{prefix}{k}"
+        if isinstance(v, Mapping) and v and key != "profiles":
+            out |= leaf_keys(v, key + ".")
+        else:
+            out.add(key)
+    return out
+
+
+def _under(key: str, section: str) -> bool:
+    return key == section or key.startswith(section + ".")
+
+
+class ParamsMismatch(NamedTuple):
+    """How the ``params:`` list of one dvc.yaml stage group differs from its reads."""
+
+    undeclared: dict[str, list[str]]  # stage -> keys it reads that no entry covers
+    unread: list[str]  # template entries that no stage of the group reads at all
+    over_declared: dict[str, list[str]]  # template entry -> its keys no stage reads
+
+    def __bool__(self) -> bool:
+        return bool(self.undeclared or self.unread or self.over_declared)
+
+
+def compare_params(
+    template: list[str],
+    runs: Mapping[str, tuple[list[str], Iterable[str]]],
+    keys: Iterable[str],
+    always_read: Iterable[str] = ALWAYS_READ,
+) -> ParamsMismatch:
+    """Compare one stage group's declared params with the keys its stages read.
+
+    A declared entry covers itself and every key below it (``train`` covers
+    ``train.lr``). A read of a mapping itself (``settings``: the stage iterated the
+    table) counts as reading every key below it. Over- and under-use are judged
+    over the whole ``foreach`` group, since one template declares for all of them:
+    an entry is unread when no stage reads anything under it, and over-declared
+    when it is a section some of whose keys no stage reads (declare those leaves).
+
+    Args:
+        template: the group's ``params:`` entries as written (``settings.${key}``).
+        runs: stage name -> (its entries interpolated, in template order; the keys
+            it read).
+        keys: every leaf key of the params file (see :func:`leaf_keys`).
+        always_read: keys every stage reads (``profile``, ``profiles``).
+
+    Returns:
+        A :class:`ParamsMismatch`, false when the list is exact.
+    """
+    keys = set(keys)
+    undeclared: dict[str, list[str]] = {}
+    ever_read = [False] * len(template)
+    never_read: list[set[str] | None] = [None] * len(template)
+    for stage, (declared, read) in runs.items():
+        if len(declared) != len(template):
+            raise ValueError(
+                f"{stage}: {len(declared)} entries, template {len(template)}"
+            )
+        read = set(read) | set(always_read)
+        missing = sorted(r for r in read if not any(_under(r, d) for d in declared))
+        if missing:
+            undeclared[stage] = missing
+        for i, d in enumerate(declared):
+            if any(_under(r, d) or _under(d, r) for r in read):
+                ever_read[i] = True
+            below = {k for k in keys if _under(k, d)}
+            unread = {k[len(d) :] for k in below if not any(_under(k, r) for r in read)}
+            never_read[i] = unread if never_read[i] is None else never_read[i] & unread
+    unread_entries = [t for t, r in zip(template, ever_read) if not r]
+    over = {
+        t: sorted(t + suffix for suffix in nr)
+        for t, r, nr in zip(template, ever_read, never_read)
+        if r and nr and "" not in nr
+    }
+    return ParamsMismatch(undeclared, unread_entries, over)
+
+
+def group_runs(stages: Iterable[Stage]) -> dict[str, list[Stage]]:
+    out: dict[str, list[Stage]] = {}
+    for s in stages:
+        out.setdefault(s.group, []).append(s)
+    return out
+
+
+def template_params(group: str, root: Path = ROOT) -> list[str]:
+    """A group's ``params:`` entries as written in dvc.yaml (not interpolated)."""
+    spec = yaml.safe_load((root / "dvc.yaml").read_text())["stages"][group]
+    return _params_keys(spec.get("do", spec).get("params", []))
 
 
 # --- the tests -------------------------------------------------------------------
@@ -326,7 +442,12 @@ def _existing(path: str) -> str:
 )
 def test_editing_tables_py_retrains_nothing():
     tables = _existing("pipeline/tables.py")
-    hit = [s.name for g in ("train", "evaluate") for s in _stages(g) if covered(tables, s.deps)]
+    hit = [
+        s.name
+        for g in ("train", "evaluate")
+        for s in _stages(g)
+        if covered(tables, s.deps)
+    ]
     assert not hit, f"{tables} is in the deps of {hit}"
 
 
@@ -382,7 +503,9 @@ def test_closure_follows_every_kind_of_import(tmp_path):
         "pkg/sub/deep.py",
     }
     assert c.unresolved == ["st/run.py: imports pkg.missing"]
-    assert import_chain(c, "pkg/rel.py").endswith("pkg/a/b.py -> pkg/late.py -> pkg/rel.py")
+    assert import_chain(c, "pkg/rel.py").endswith(
+        "pkg/a/b.py -> pkg/late.py -> pkg/rel.py"
+    )
     assert import_chain(c, "pkg/rel.py").startswith("st/run.py -> ")
 
 
@@ -398,7 +521,9 @@ def test_deps_problems_name_misses_and_stale_deps(tmp_path):
             "st/run.py": "from pkg.geo import cam\n",
         },
     )
-    ok = Stage("run", "run", "python -m st.run x", ["st/run.py", "pkg/geo", "data/x"], [], {})
+    ok = Stage(
+        "run", "run", "python -m st.run x", ["st/run.py", "pkg/geo", "data/x"], [], {}
+    )
     assert deps_problems(ok, root) == []
     miss = ok._replace(deps=["st/run.py", "pkg/tab.py", "pkg/gone.py"])
     got = deps_problems(miss, root)
@@ -448,4 +573,59 @@ def test_foreach_expansion_over_lists_mappings_and_params(tmp_path):
         "s3@r2": ("python -m m r2", [], ["rows.r2.ds", "top"]),
         "s4": ("python -m m", ["d/x"], []),
     }
-    assert stages[2].local == {"key": "a-x", "item": {"ds": "a"}} and stages[-1].local == {}
+    assert (
+        stages[2].local == {"key": "a-x", "item": {"ds": "a"}}
+        and stages[-1].local == {}
+    )
+
+
+KEYS = {
+    "profile", "profiles", "train.lr", "train.epochs", "eval.k",
+    "settings.a.x", "settings.a.y", "settings.b.x", "settings.b.y",
+}  # fmt: skip
+
+
+def _runs(template, reads):
+    return {
+        f"s@{k}": ([t.replace("${key}", k) for t in template], r)
+        for k, r in reads.items()
+    }
+
+
+def test_compare_params_exact_list_passes():
+    template = ["profile", "profiles", "train", "settings.${key}.x"]
+    runs = _runs(template, {"a": ["train.lr", "settings.a.x"], "b": ["train.epochs"]})
+    assert not compare_params(template, runs, KEYS)
+
+
+def test_compare_params_reports_undeclared_and_unread():
+    template = ["profile", "profiles", "train.lr", "eval"]
+    runs = _runs(template, {"a": ["train.lr", "train.epochs"], "b": ["settings.b.x"]})
+    got = compare_params(template, runs, KEYS)
+    assert got.undeclared == {"s@a": ["train.epochs"], "s@b": ["settings.b.x"]}
+    assert got.unread == ["eval"]
+    assert got.over_declared == {}
+
+
+def test_compare_params_a_section_with_unread_keys_is_over_declared():
+    template = ["profile", "profiles", "train", "settings.${key}"]
+    runs = _runs(template, {"a": ["train.lr", "settings.a.x"], "b": ["settings.b.x"]})
+    got = compare_params(template, runs, KEYS)
+    assert got.undeclared == {} and got.unread == []
+    assert got.over_declared == {
+        "train": ["train.epochs"],
+        "settings.${key}": ["settings.${key}.y"],
+    }
+
+
+def test_compare_params_reading_a_table_reads_all_of_it():
+    template = ["profile", "profiles", "settings.${key}.x"]
+    got = compare_params(template, _runs(template, {"a": ["settings"]}), KEYS)
+    assert got.undeclared == {"s@a": ["settings"]}
+    template = ["profile", "profiles", "settings"]
+    assert not compare_params(template, _runs(template, {"a": ["settings"]}), KEYS)
+
+
+def test_compare_params_profile_keys_are_always_read():
+    got = compare_params(["train.lr"], _runs(["train.lr"], {"a": ["train.lr"]}), KEYS)
+    assert got.undeclared == {"s@a": ["profile", "profiles"]}

@@ -3,7 +3,9 @@
 Real `dvc repro` end to end: synthetic data, mask import, preprocessing, every
 training setting, evaluation, tables and figures. Then checks that every table cell
 has a number or a reason, that every figure exists, that a second repro is a no-op,
-and that editing one setting marks only its own stages (plus the fan-in stages).
+that editing one setting marks only its own stages (plus the fan-in stages), that
+editing library code marks the stages that import it, and that each stage's
+``params:`` in dvc.yaml are exactly the keys it read (``MCMR_PARAMS_TRACE``).
 """
 
 import csv
@@ -15,9 +17,19 @@ import sys
 from pathlib import Path
 
 import pytest
+import yaml
 
 from pipeline.config import load_params
 from pipeline.reports import FIGURE_KINDS, figure_name
+from tests.test_dvc_graph import (
+    compare_params,
+    expand_stages,
+    import_closure,
+    interpolate,
+    leaf_keys,
+    script_of,
+    template_params,
+)
 
 ROOT = Path(__file__).resolve().parents[2]
 BIN = Path(sys.executable).parent
@@ -29,6 +41,10 @@ def _run(cmd, cwd, env, timeout=900):
     out = subprocess.run(cmd, cwd=cwd, env=env, capture_output=True, text=True, timeout=timeout)
     assert out.returncode == 0, f"{' '.join(cmd)} failed:\n{out.stdout[-4000:]}\n{out.stderr[-6000:]}"
     return out.stdout
+
+
+def _trace_dir(dst: Path) -> Path:
+    return dst.parent / "params_trace"  # outside the copy: not a workspace file
 
 
 @pytest.fixture(scope="module")
@@ -47,6 +63,7 @@ def repo(tmp_path_factory):
            "MLFLOW_TRACKING_URI": f"sqlite:///{dst / 'mlflow.db'}", "GIT_AUTHOR_NAME": "ci",
            "GIT_AUTHOR_EMAIL": "ci@example.invalid", "GIT_COMMITTER_NAME": "ci",
            "GIT_COMMITTER_EMAIL": "ci@example.invalid"}
+    env["MCMR_PARAMS_TRACE"] = str(_trace_dir(dst))
     env.pop("MCMR_ARTIFACT_ROOT", None)
     _run(["git", "init", "-q"], dst, env)
     _run([str(BIN / "python"), "-m", "pipeline", "profile", "tiny"], dst, env)
@@ -88,13 +105,141 @@ def test_second_repro_is_noop_and_edits_are_local(repo):
     dst, env = repo
     status = json.loads(_run([str(BIN / "dvc"), "status", "--json"], dst, env) or "{}")
     assert status == {}, status
-    text = (dst / "params.yaml").read_text()
-    edited = text.replace('description: "Table 4, 2 classes, 1 meanshape"',
-                          'description: "Table 4, 2 classes, 1 meanshape (edited)"')
-    assert edited != text
-    (dst / "params.yaml").write_text(edited)
-    status = json.loads(_run([str(BIN / "dvc"), "status", "--json"], dst, env) or "{}")
-    (dst / "params.yaml").write_text(text)
-    changed = set(status)
-    assert {"train@aerocar_n1", "evaluate@aerocar_n1"} <= changed
-    assert changed <= {"train@aerocar_n1", "evaluate@aerocar_n1", "tables", "figures"}, changed
+    own = {"train@aerocar_n1", "evaluate@aerocar_n1"}
+    row = "aerocar_n1:    {dataset: p3d, classes: [aeroplane, car],"
+    changed = _status_after(dst, env, "params.yaml", row, row.replace("[aeroplane, car]", "[car]"))
+    assert own <= changed <= own | {"tables", "figures"}, changed
+    # a description is read by the reports only: nothing retrains
+    changed = _status_after(dst, env, "params.yaml", '"Table 4, 2 classes, 1 meanshape"',
+                            '"Table 4, 2 classes, 1 meanshape (edited)"')
+    assert changed and changed <= {"tables", "figures"}, changed
+
+
+def _status_after(dst: Path, env: dict, file: str, old: str, new: str) -> set[str]:
+    """The stages `dvc status` lists while ``file`` has ``old`` replaced by ``new``."""
+    path = dst / file
+    text = path.read_text()
+    assert text.count(old) == 1, (file, old)
+    path.write_text(text.replace(old, new))
+    try:
+        status = json.loads(_run([str(BIN / "dvc"), "status", "--json"], dst, env) or "{}")
+    finally:
+        path.write_text(text)
+    return set(status)
+
+
+def _edit_code(dst: Path, env: dict, file: str) -> set[str]:
+    text = (dst / file).read_text()
+    return _status_after(dst, env, file, text, text + "\n# edited\n")
+
+
+def test_editing_camera_py_marks_the_importers_and_their_consumers(repo):
+    dst, env = repo
+    changed = _edit_code(dst, env, "pipeline/geometry/camera.py")
+    groups = {name.split("@")[0] for name in changed}
+    assert {"synth", "import", "preprocess", "train", "evaluate", "figures"} <= groups, changed
+    assert "import_masks" not in groups and "tables" not in groups, changed
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="stages/train.py and stages/evaluate.py take setting_experiment/setting_tables "
+    "from pipeline/tables.py until the settings registry (issue 14, item 5) owns them",
+)
+def test_editing_tables_py_retrains_nothing(repo):
+    dst, env = repo
+    changed = _edit_code(dst, env, "pipeline/tables.py")
+    assert "tables" in changed and changed <= {"tables", "figures"}, changed
+
+
+# Keys a stage reads only on a path the tiny graph does not take (it runs the
+# synthetic data, no ImageNet / VGG weights): they count as read.
+OTHER_PATHS = {
+    # data.source: real (import@cub reads the CUB roots, import@p3d the Pascal3D+ one)
+    "import": [
+        "data.on_bad_record",
+        "data.real.cub_images",
+        "data.real.cub_annotations",
+        "data.real.pascal_root",
+    ],
+    # data.source: real on p3d: the segmenter outputs and the ground-truth chain
+    "import_masks": [
+        "data.real.pascal_masks",
+        "data.real.voc_root",
+        "data.real.sbd_root",
+        "data.real.cmr_masks",
+    ],
+    # loss.vgg_weights set: the perceptual term's weight
+    "train": ["loss.${item.dataset}.percept"],
+}
+# Reads no foreach params list can declare yet, with the reason; each must still occur
+# (when it no longer does, delete it here).
+KNOWN_UNDECLARED = {
+    # stages/train.py:twin_of compares a `pretrained: false` setting with every other
+    # setting, so train@<scratch> reads the whole table; declaring `settings` would
+    # retrain every setting on any edit. Fix: the twin relation in the settings
+    # registry (issue 14, item 5), checked when params are loaded.
+    "train": "settings",
+}
+
+
+def _under(key: str, entry: str) -> bool:
+    return key == entry or key.startswith(entry + ".")
+
+
+def _stage_reads(stage, root: Path, trace: Path) -> list[str] | None:
+    """The keys a stage read (its trace file, written by stages/common.py), plus its
+    OTHER_PATHS keys; None when there is no trace."""
+    path = trace / f"{'@'.join(stage.cmd.split(' -m ', 1)[1].split())}.json"
+    if not path.is_file():
+        return None
+    read = json.loads(path.read_text())
+    script = script_of(stage.cmd, root).relative_to(root).as_posix()
+    code = "".join((root / f).read_text() for f in import_closure(script, root).files)
+    for extra in OTHER_PATHS.get(stage.group, []):
+        key = interpolate(extra, stage.local)
+        assert key.rsplit(".", 1)[-1] in code, f"{stage.name}: nothing reads {key}"
+        read.append(key)
+    return read
+
+
+def params_problems(root: Path, trace: Path) -> list[str]:
+    """Each stage group's ``params:`` against the keys its stages read."""
+    keys = leaf_keys(yaml.safe_load((root / "params.yaml").read_text()))
+    problems: list[str] = []
+    groups: dict[str, dict[str, tuple[list[str], list[str]]]] = {}
+    known_seen = dict.fromkeys(KNOWN_UNDECLARED, False)
+    for stage in expand_stages(root):
+        read = _stage_reads(stage, root, trace)
+        if read is None:
+            problems.append(f"{stage.name}: no trace file (did the stage run?)")
+            continue
+        known = KNOWN_UNDECLARED.get(stage.group)
+        if known:  # set aside: neither judged nor counted as reading a declared key
+            kept = [
+                r
+                for r in read
+                if not _under(r, known) or any(_under(r, d) for d in stage.params)
+            ]
+            known_seen[stage.group] |= len(kept) < len(read)
+            read = kept
+        groups.setdefault(stage.group, {})[stage.name] = (stage.params, read)
+    for group, seen in known_seen.items():
+        if not seen:
+            problems.append(f"{group}: reads no undeclared {KNOWN_UNDECLARED[group]!r} "
+                            "any more: drop it from KNOWN_UNDECLARED")
+    for group, runs in groups.items():
+        got = compare_params(template_params(group, root), runs, keys)
+        for name, missing in got.undeclared.items():
+            problems.append(f"{name}: reads {missing}, not in its params")
+        if got.unread:
+            problems.append(f"{group}: declares {got.unread}, read by none of its stages")
+        for entry, unread in got.over_declared.items():
+            problems.append(f"{group}: declares {entry!r} but never reads {unread}")
+    return problems
+
+
+def test_params_lists_are_the_keys_each_stage_reads(repo):
+    dst, _ = repo
+    problems = params_problems(dst, _trace_dir(dst))
+    assert not problems, "\n".join(problems)
