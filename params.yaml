@@ -87,7 +87,7 @@ train:
   lr: 1.0e-3
   lr_after_subdivision: 1.0e-4
   # Adam moves a vertex by about its LR per step, so a meanshape can travel at most
-  # lr * scale * steps: 1e-4 x 150k = 15 in the paper, 1e-3 x 120 = 0.12 here (the sphere's
+  # lr * scale * steps: 1e-4 x 150k = 15 in the paper, 1e-3 x 180 = 0.18 here (the sphere's
   # radius is 0.25). The cpu profile gives the meanshapes 10x the network's LR; paper: 1.
   meanshape_lr_scale: 10.0
   subdivide_at: 0.7          # paper: epoch 350 of 500
@@ -99,7 +99,7 @@ train:
   log_every_epochs: 1
   artifacts_every_epochs: 2
   amp_bf16: false
-  max_steps_per_epoch: 12    # 0 = whole split; caps CPU cost per setting (cpu: 120 steps)
+  max_steps_per_epoch: 18    # 0 = whole split; caps CPU cost per setting (cpu: 180 steps)
   # Launch keys (left out of the params hash: changing them resumes, never restarts).
   # > 1: `python -m stages.train` relaunches itself under torchrun with this many
   # processes (one per GPU); multi-node rendezvous: env MCMR_TORCHRUN_ARGS (README).
