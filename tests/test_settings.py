@@ -62,10 +62,8 @@ def _with_weights(params):
 
 def test_every_setting_has_its_experiment_and_tables():
     assert set(base_settings(PARAMS)) == set(EXPERIMENTS) == set(PARAMS.settings)
-    for name in [
-        *PARAMS.settings,
-        *PARAMS.seeds,
-    ]:  # a replica: its setting's experiment
+    # a replica belongs to its setting's experiment and tables
+    for name in [*PARAMS.settings, *PARAMS.seeds]:
         base = seed_base(name, PARAMS)
         assert experiment_of(base) == EXPERIMENTS[base], name
         assert tables_of(base), name

@@ -191,10 +191,10 @@ def _status_after(dst: Path, env: dict, file: str, old: str, new: str) -> set[st
     text = path.read_text()
     assert text.count(old) == 1, (file, old)
     path.write_text(text.replace(old, new))
-    try:
+    try:  # `dvc status` of both pipelines: an edit may reach the seeds pipeline too
         status = json.loads(
             _run([str(BIN / "dvc"), "status", "--json"], dst, env) or "{}"
-        )  # both pipelines: an edit may reach the seeds pipeline too
+        )
     finally:
         path.write_text(text)
     return set(status)
