@@ -989,8 +989,6 @@ def _write_artifacts(
     device: torch.device,
 ) -> list[Path]:
     """Meanshape meshes (.obj) and a render grid (.png) of the first 8 crops of ``ds``."""
-    from torchvision.utils import save_image
-
     folder.mkdir(parents=True, exist_ok=True)
     files = []
     for i, verts in enumerate(model.meanshapes):
@@ -1023,6 +1021,28 @@ def _write_artifacts(
     # one row per crop: input, GT mask, silhouette, textured render, texture map
     grid = torch.stack(rows, dim=0).transpose(0, 1).reshape(-1, 3, size, size)
     png = folder / "renders.png"
-    save_image(grid.cpu(), png, nrow=len(rows), padding=2)
+    _save_grid(grid.cpu(), png, ncol=len(rows))
     files.append(png)
     return files
+
+
+def _save_grid(tiles: torch.Tensor, path: Path, ncol: int, pad: int = 2) -> None:
+    """Tiles in rows of ``ncol`` on black, ``pad`` pixels apart, as one 8-bit PNG.
+
+    Args:
+        tiles: (K, 3, H, W) float in [0, 1] (clamped).
+        path: the PNG, written atomically.
+        ncol: tiles per row.
+        pad: pixels around and between the tiles.
+    """
+    from PIL import Image
+
+    k, _, h, w = tiles.shape
+    nrow = -(-k // ncol)
+    canvas = torch.zeros(3, nrow * (h + pad) + pad, ncol * (w + pad) + pad)
+    for i in range(k):
+        y, x = pad + (i // ncol) * (h + pad), pad + (i % ncol) * (w + pad)
+        canvas[:, y : y + h, x : x + w] = tiles[i]
+    rgb = canvas.mul(255).add_(0.5).clamp_(0, 255).to(torch.uint8).permute(1, 2, 0)
+    with atomic_file(path) as tmp:
+        Image.fromarray(rgb.numpy()).save(tmp, format="PNG")

@@ -294,3 +294,18 @@ def test_cpu_training_is_bit_exact_for_the_same_thread_count(tmp_path):
     a = run(tmp_path / "a", epochs=1, steps=2, meanshapes=1, subdivision=(3, 3))
     b = run(tmp_path / "b", epochs=1, steps=2, meanshapes=1, subdivision=(3, 3))
     assert _same_state(a.model.state_dict(), b.model.state_dict())
+
+
+def test_render_grid_png_matches_torchvision_save_image(tmp_path):
+    import numpy as np
+    import torchvision.utils
+    from PIL import Image
+
+    from pipeline.train import _save_grid
+
+    tiles = torch.rand(7, 3, 8, 6) * 1.2 - 0.1  # out of [0, 1] too: clamped
+    _save_grid(tiles, tmp_path / "ours.png", ncol=3)
+    torchvision.utils.save_image(tiles, tmp_path / "ref.png", nrow=3, padding=2)
+    ours, ref = (np.asarray(Image.open(tmp_path / f)) for f in ("ours.png", "ref.png"))
+    assert ours.shape == ref.shape == (3 * 10 + 2, 3 * 8 + 2, 3)
+    assert np.array_equal(ours, ref)

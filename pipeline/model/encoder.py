@@ -11,10 +11,10 @@ from pathlib import Path
 from typing import NamedTuple
 
 import torch
-import torchvision
 from torch import nn
 
 from pipeline.geometry.checks import check_shape
+from pipeline.model.resnet import ResNet18
 
 TEX_FEAT_CHANNELS = 256  # official conv2d(512, 256) block, independent of nz_feat
 
@@ -98,7 +98,8 @@ class Encoder(nn.Module):
         image_size: input side in pixels (fixes the fc input width 256 * h * w).
         nz_feat: D, width of f_shape.
         imagenet_weights: optional local torchvision ``resnet18`` state dict file;
-            ``None`` = PyTorch default init (never a hub download).
+            ``None`` = torchvision's default init (never a hub download). The trunk is
+            :class:`~pipeline.model.resnet.ResNet18`, torchvision's layout.
     """
 
     def __init__(
@@ -110,7 +111,7 @@ class Encoder(nn.Module):
         super().__init__()
         self.image_size = image_size
         self.feat_hw = feature_size(image_size)
-        self.resnet = torchvision.models.resnet18(weights=None)
+        self.resnet = ResNet18()
         if imagenet_weights is not None:
             path = Path(imagenet_weights)
             state = torch.load(path, map_location="cpu", weights_only=True)
