@@ -9,10 +9,13 @@ HOST ?= 127.0.0.1
 
 .PHONY: repro repro-seeds rehearse test lint format ui venv viewer clean-venv push pull
 
+# --no-compile: Python writes the bytecode of the modules a process imports on first use
+# (about 500 files for the stage scripts, dvc and pytest) instead of pip compiling all
+# 17,000 at install (149 s against 123 s for the install on this machine).
 $(STAMP): requirements.lock pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
-	$(BIN)/pip install --disable-pip-version-check -q -c requirements.lock -r requirements.lock
-	$(BIN)/pip install --disable-pip-version-check -q --no-deps --no-build-isolation -e .
+	$(BIN)/pip install --disable-pip-version-check -q --no-compile -c requirements.lock -r requirements.lock
+	$(BIN)/pip install --disable-pip-version-check -q --no-compile --no-deps --no-build-isolation -e .
 	touch $(STAMP)
 
 venv: $(STAMP) viewer
