@@ -9,13 +9,18 @@ HOST ?= 127.0.0.1
 
 .PHONY: repro repro-seeds rehearse test lint format ui venv viewer clean-venv push pull
 
-# --no-compile: Python writes the bytecode of the modules a process imports on first use
-# (about 500 files for the stage scripts, dvc and pytest) instead of pip compiling all
-# 17,000 at install (149 s against 123 s for the install on this machine).
+# The bytecode of the installed packages is written once, here, by compileall on every
+# core: pip's own --compile is serial, and leaving it to first use fails where
+# PYTHONDONTWRITEBYTECODE is set (as on this machine), where every stage process then
+# compiles torch, mlflow and dvc from source again (11 s of a 20 s tiny train stage).
+# torch's test helpers are skipped: one of them is Python 3.12 syntax.
 $(STAMP): requirements.lock pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
 	$(BIN)/pip install --disable-pip-version-check -q --no-compile -c requirements.lock -r requirements.lock
 	$(BIN)/pip install --disable-pip-version-check -q --no-compile --no-deps --no-build-isolation -e .
+	$(BIN)/python -m compileall -qq -j 0 -x '/torch/testing/_internal/' \
+		$$($(BIN)/python -c "import sysconfig; print(sysconfig.get_path('purelib'))") \
+		|| echo "warning: some installed modules did not compile; Python compiles them on import"
 	touch $(STAMP)
 
 venv: $(STAMP) viewer
