@@ -42,6 +42,7 @@ import csv
 import json
 import os
 import random
+import sys
 import time
 from collections.abc import Callable, Iterator, Mapping
 from contextlib import contextmanager, nullcontext
@@ -83,6 +84,7 @@ __all__ = [
     "TrainResult",
     "build_optimizer",
     "deterministic_flags",
+    "set_deterministic_algorithms",
     "fit",
     "set_deterministic_env",
 ]
@@ -475,15 +477,32 @@ def deterministic_flags(mode: bool | str, device: str | torch.device) -> Iterato
     prev_warn = torch.is_deterministic_algorithms_warn_only_enabled()
     prev_cudnn = (torch.backends.cudnn.deterministic, torch.backends.cudnn.benchmark)
     if mode == "strict":
-        torch.use_deterministic_algorithms(True)
+        set_deterministic_algorithms(True)
         torch.backends.cudnn.deterministic, torch.backends.cudnn.benchmark = True, False
     elif mode is True and device.type == "cpu":
-        torch.use_deterministic_algorithms(True, warn_only=True)
+        set_deterministic_algorithms(True, warn_only=True)
     try:
         yield
     finally:
-        torch.use_deterministic_algorithms(prev_det, warn_only=prev_warn)
+        set_deterministic_algorithms(prev_det, warn_only=prev_warn)
         torch.backends.cudnn.deterministic, torch.backends.cudnn.benchmark = prev_cudnn
+
+
+def set_deterministic_algorithms(mode: bool, *, warn_only: bool = False) -> None:
+    """``torch.use_deterministic_algorithms`` for eager PyTorch, at a fraction of the
+    start-up cost.
+
+    The torch function imports ``torch._inductor`` (and with it all of
+    ``torch._dynamo``: 1.4 s of a stage process on the CI machine) only to copy the
+    flag into inductor's config, which ``torch.compile`` alone reads. Nothing in the
+    pipeline compiles, so outside a process that has imported inductor this sets
+    the same kernel flag directly; in one that has, it calls the torch function,
+    which sets both.
+    """
+    if "torch._inductor.config" in sys.modules:
+        torch.use_deterministic_algorithms(mode, warn_only=warn_only)
+    else:
+        torch._C._set_deterministic_algorithms(mode, warn_only=warn_only)
 
 
 def _per_rank_batch(batch_size: int, n_train: int, world: int) -> int:
