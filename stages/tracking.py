@@ -546,17 +546,10 @@ def dvc_dir_md5(folder: Path) -> DvcHash:
     )
 
 
-# libyaml's parser under PyYAML's safe constructors, where PyYAML was built with it:
-# dvc.lock is 240 KB, which the pure-Python parser takes 1.3 s to read.
-_SAFE_LOADER = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
-
-
 def locked_hash(path: str, lock: Path = LOCK) -> DvcHash | None:
     """The hash dvc.lock records for output ``path`` (any stage's ``outs``), or None."""
     try:
-        stages = (yaml.load(lock.read_text(), Loader=_SAFE_LOADER) or {}).get(
-            "stages", {}
-        )
+        stages = (yaml.safe_load(lock.read_text()) or {}).get("stages", {})
     except (OSError, yaml.YAMLError):
         return None
     for stage in stages.values():

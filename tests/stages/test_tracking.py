@@ -385,23 +385,6 @@ def _lock(path: Path, out: str, md5: str, size: int, nfiles: int) -> Path:
     return path
 
 
-def test_the_lock_reader_is_a_safe_loader_that_reads_the_lock_as_safe_load_does():
-    # Guards against the fast (libyaml) reader of dvc.lock constructing anything
-    # beyond plain data, or reading the repository's lock otherwise than safe_load.
-    import yaml
-
-    assert tracking._SAFE_LOADER in (
-        getattr(yaml, "CSafeLoader", None),
-        yaml.SafeLoader,
-    )
-    root = Path(__file__).resolve().parents[2]
-    for lock in (root / "dvc.lock", root / "seeds" / "dvc.lock"):
-        text = lock.read_text()
-        assert yaml.load(text, Loader=tracking._SAFE_LOADER) == yaml.safe_load(text)
-    with pytest.raises(yaml.YAMLError):
-        yaml.load("!!python/object/apply:os.getcwd []", Loader=tracking._SAFE_LOADER)
-
-
 def test_dvc_hash_from_lock_when_it_matches_the_folder(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     d = _folder(tmp_path).relative_to(tmp_path)
