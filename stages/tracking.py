@@ -39,6 +39,7 @@ import functools
 import hashlib
 import json
 import os
+import re
 import subprocess
 import sys
 from collections.abc import Iterator, Mapping
@@ -547,13 +548,50 @@ def dvc_dir_md5(folder: Path) -> DvcHash:
 
 
 def locked_hash(path: str, lock: Path = LOCK) -> DvcHash | None:
-    """The hash dvc.lock records for output ``path`` (any stage's ``outs``), or None."""
+    """The hash dvc.lock records for output ``path`` (any stage's ``outs``), or None.
+
+    The lock of the whole graph is about 240 KB, and PyYAML's safe loader takes 1.3 s
+    over it (pure Python), in every train and evaluate stage. So the stage entries
+    whose ``outs:`` text names ``path`` (:func:`_entries_naming_out`, a filter on the
+    text only) are read first, each with ``safe_load``, and checked as parsed data;
+    the whole lock is read only when none of them lists ``path``.
+    """
     try:
-        stages = (yaml.safe_load(lock.read_text()) or {}).get("stages", {})
-    except (OSError, yaml.YAMLError):
+        text = lock.read_text()
+    except OSError:
         return None
-    for stage in stages.values():
-        for out in stage.get("outs", []) or []:
+    try:
+        for chunk in _entries_naming_out(text, path):
+            found = _out_hash(yaml.safe_load(chunk), path)
+            if found is not None:
+                return found
+        return _out_hash(yaml.safe_load(text), path)
+    except yaml.YAMLError:
+        return None
+
+
+def _entries_naming_out(text: str, path: str) -> Iterator[str]:
+    """Each stage entry of lock text ``text``, as a YAML document of its own
+    (``stages: {name: entry}``), whose text after its ``outs:`` key contains ``path``.
+
+    DVC writes a lock as ``stages:`` with one entry per stage indented 2 spaces, its
+    keys 4 (``cmd``, ``deps``, ``params``, ``outs``). A lock in another layout yields
+    nothing here, and :func:`locked_hash` reads it whole.
+    """
+    _, sep, body = ("\n" + text).partition("\nstages:\n")
+    if not sep:
+        return
+    for chunk in re.split(r"^(?=  \S)", body, flags=re.M):
+        _, outs, rest = chunk.partition("\n    outs:\n")
+        if outs and path in rest:
+            yield "stages:\n" + chunk
+
+
+def _out_hash(lock: Any, path: str) -> DvcHash | None:
+    """The hash of output ``path`` in parsed lock data ``lock``, or None."""
+    stages = lock.get("stages", {}) if isinstance(lock, dict) else {}
+    for stage in (stages or {}).values():
+        for out in (stage or {}).get("outs", []) or []:
             if out.get("path") == path and out.get("md5"):
                 return DvcHash(
                     out["md5"],

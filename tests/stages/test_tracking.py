@@ -8,6 +8,7 @@ import json
 from pathlib import Path
 
 import pytest
+import yaml
 
 from stages import tracking
 
@@ -397,6 +398,44 @@ def test_dvc_hash_from_lock_when_it_matches_the_folder(tmp_path, monkeypatch):
     assert tracking.dvc_hash(d, tmp_path / "no.lock").source == "computed"
     with pytest.raises(FileNotFoundError, match="data/none"):
         tracking.dvc_hash(Path("data/none"), lock)
+
+
+def test_locked_hash_reads_only_the_entries_that_list_the_output(monkeypatch):
+    lock = tracking.REPO / "dvc.lock"
+    whole = yaml.safe_load(lock.read_text())
+    outs = [o["path"] for st in whole["stages"].values() for o in st.get("outs", [])]
+    assert len(outs) > 40
+    sizes = []
+    real_load = yaml.safe_load
+
+    def load(text):
+        sizes.append(len(text))
+        return real_load(text)
+
+    monkeypatch.setattr(tracking.yaml, "safe_load", load)
+    for path in outs:
+        assert tracking.locked_hash(path, lock) == tracking._out_hash(whole, path)
+    # each output read from the entries whose outs text names it (its own, and the
+    # few whose outs only contain it as a prefix), never from the whole lock
+    assert len(outs) <= len(sizes) < 1.2 * len(outs)
+    assert max(sizes) < len(lock.read_text()) / 10
+    assert tracking.locked_hash("data/none", lock) is None  # the whole lock, no entry
+
+
+def test_locked_hash_takes_outs_not_a_consumers_deps(tmp_path):
+    entry = {"path": "data/x", "hash": "md5", "md5": "new.dir", "size": 3, "nfiles": 1}
+    stale = {**entry, "md5": "old.dir"}
+    stages = {
+        "train@a": {"cmd": "t", "deps": [stale], "outs": [{"path": "data/x2"}]},
+        "make": {"cmd": "m", "outs": [entry]},
+    }
+    for dump in (yaml.safe_dump, json.dumps):  # DVC's layout; a layout it never writes
+        lock = tmp_path / "dvc.lock"
+        lock.write_text(dump({"schema": "2.0", "stages": stages}))
+        found = tracking.locked_hash("data/x", lock)
+        assert found == tracking.DvcHash("new.dir", 3, 1, "dvc.lock"), dump
+    lock.write_text("stages: [unclosed")
+    assert tracking.locked_hash("data/x", lock) is None
 
 
 def test_input_data_is_an_mlflow_dataset(store, tmp_path, monkeypatch):
