@@ -58,11 +58,12 @@ pull: $(STAMP)
 
 # Torch runs on 1 thread per test process; TEST_WORKERS processes (pytest-xdist) use the
 # cores. --dist loadfile keeps a file's tests in one worker, so a module-scoped fixture
-# (the tiny whole-graph run) is built once. TEST_WORKERS=0 runs in this process.
+# (the tiny whole-graph run) is built once; --no-loadscope-reorder keeps the order of
+# tests/conftest.py (the longest files first). TEST_WORKERS=0 runs in this process.
 # --durations lists the 25 slowest tests (setup included) at the end: where CI time goes.
 TEST_WORKERS ?= 2
 test: lint viewer
-	OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 $(BIN)/python -m pytest -n $(TEST_WORKERS) --dist loadfile --durations=25 $(PYTEST_ARGS)
+	OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 $(BIN)/python -m pytest -n $(TEST_WORKERS) --dist loadfile --no-loadscope-reorder --durations=25 $(PYTEST_ARGS)
 
 # One formatter and linter for the whole tree (ruff; settings in pyproject.toml).
 lint: $(STAMP)

@@ -28,7 +28,25 @@ def repo_params() -> Params:
     return load_params(ROOT / "params.yaml", "cpu")
 
 
+# The longest modules, longest first (setup included; measured in CI's --durations).
+# Collected before the rest, and `make test` keeps that order (--no-loadscope-reorder),
+# so the first worker starts the tiny whole-graph run at once and the other worker
+# takes every other file meanwhile, instead of the tiny run starting after a few of
+# them (pytest-xdist's default order is by test count per file).
+LONGEST_FIRST = (
+    "tests/stages/test_repro_tiny.py",
+    "tests/stages/test_sweeps.py",
+    "tests/tools/test_rehearse.py",
+)
+
+
+def _module_rank(item: pytest.Item) -> int:
+    path = item.nodeid.split("::", 1)[0]
+    return LONGEST_FIRST.index(path) if path in LONGEST_FIRST else len(LONGEST_FIRST)
+
+
 def pytest_collection_modifyitems(config, items):
+    items.sort(key=_module_rank)  # stable: the rest keep their collection order
     if torch.cuda.is_available():
         return
     skip = pytest.mark.skip(reason="needs CUDA")
