@@ -4,6 +4,7 @@ One SQLite store in tmp for the whole module (its migrations take seconds); each
 uses its own experiment names so they stay independent.
 """
 
+import functools
 import json
 from pathlib import Path
 
@@ -403,8 +404,9 @@ def test_dvc_hash_from_lock_when_it_matches_the_folder(tmp_path, monkeypatch):
 def test_locked_hash_reads_only_the_entries_that_list_the_output(monkeypatch):
     lock = tracking.REPO / "dvc.lock"
     whole = yaml.safe_load(lock.read_text())
-    outs = [o["path"] for st in whole["stages"].values() for o in st.get("outs", [])]
-    assert len(outs) > 40
+    entries = [o for st in whole["stages"].values() for o in st.get("outs", [])]
+    outs = [o["path"] for o in entries]
+    assert len(outs) > 40 and len(set(outs)) == len(outs)
     sizes = []
     real_load = yaml.safe_load
 
@@ -413,8 +415,9 @@ def test_locked_hash_reads_only_the_entries_that_list_the_output(monkeypatch):
         return real_load(text)
 
     monkeypatch.setattr(tracking.yaml, "safe_load", load)
-    for path in outs:
-        assert tracking.locked_hash(path, lock) == tracking._out_hash(whole, path)
+    for o in entries:  # each out as the whole lock records it
+        want = tracking.DvcHash(o["md5"], o["size"], o.get("nfiles", 1), "dvc.lock")
+        assert tracking.locked_hash(o["path"], lock) == want, o["path"]
     # each output read from the entries whose outs text names it (its own, and the
     # few whose outs only contain it as a prefix), never from the whole lock
     assert len(outs) <= len(sizes) < 1.2 * len(outs)
@@ -426,10 +429,16 @@ def test_locked_hash_takes_outs_not_a_consumers_deps(tmp_path):
     entry = {"path": "data/x", "hash": "md5", "md5": "new.dir", "size": 3, "nfiles": 1}
     stale = {**entry, "md5": "old.dir"}
     stages = {
-        "train@a": {"cmd": "t", "deps": [stale], "outs": [{"path": "data/x2"}]},
+        "train@a": {
+            "cmd": "t",
+            "deps": [stale],
+            "outs": [{**entry, "path": "data/x2"}],
+        },
         "make": {"cmd": "m", "outs": [entry]},
     }
-    for dump in (yaml.safe_dump, json.dumps):  # DVC's layout; a layout it never writes
+    # DVC's layout, the prefix entry first (its outs text contains "data/x"); then a
+    # layout DVC never writes, read whole
+    for dump in (functools.partial(yaml.safe_dump, sort_keys=False), json.dumps):
         lock = tmp_path / "dvc.lock"
         lock.write_text(dump({"schema": "2.0", "stages": stages}))
         found = tracking.locked_hash("data/x", lock)
