@@ -550,8 +550,9 @@ def dvc_dir_md5(folder: Path) -> DvcHash:
 def locked_hash(path: str, lock: Path = LOCK) -> DvcHash | None:
     """The hash dvc.lock records for output ``path`` (any stage's ``outs``), or None.
 
-    The lock of the whole graph is about 240 KB, and PyYAML's safe loader takes 1.3 s
-    over it (pure Python), in every train and evaluate stage. So the stage entries
+    The lock of the whole graph is about 240 KB, and PyYAML's safe loader (pure
+    Python) takes 0.6 s over it on a quiet 2.45 GHz EPYC core, 1.2 s beside a running
+    repro, in every train and evaluate stage. So the stage entries
     whose ``outs:`` text names ``path`` (:func:`_entries_naming_out`, a filter on the
     text only) are read first, each with ``safe_load``, and checked as parsed data;
     the whole lock is read only when none of them lists ``path``.
