@@ -14,7 +14,7 @@ from typing import NamedTuple
 import torch
 
 from pipeline.render.inputs import check_inputs, image_hw
-from pipeline.render.pairs import face_pixel_pairs, face_table
+from pipeline.render.pairs import FaceRows, face_pixel_pairs, face_table
 from pipeline.render.texture import face_sphere_uv_colors
 
 
@@ -132,13 +132,14 @@ def _covering_pairs(fv: torch.Tensor, nf: int, height: int, width: int):
     py = (2 * row + 1).to(dtype) / height - 1.0
     G = face_table(fv, with_z=True).index_select(1, face)  # (19, P)
     # cross(e_k, p - v_k) * 1/(2A) is the barycentric of corner k + 2.
-    cross = G[6:9] * (py - G[3:6]) - G[9:12] * (px - G[0:3])  # (3, P)
-    bary = (cross.roll(-1, dims=0) * G[15]).T  # (P, 3)
-    inside = (bary >= 0).all(dim=1) & (G[15] != 0)
+    ex, ey, ia = G[FaceRows.ex], G[FaceRows.ey], G[FaceRows.inv_area2]
+    cross = ex * (py - G[FaceRows.vy]) - ey * (px - G[FaceRows.vx])  # (3, P)
+    bary = (cross.roll(-1, dims=0) * ia).T  # (P, 3)
+    inside = (bary >= 0).all(dim=1) & (ia != 0)
     sel = torch.nonzero(inside).squeeze(1)
     face, bary = face[sel], bary[sel]
     pix = (face // nf) * (height * width) + row[sel] * width + col[sel]
-    z = (bary * G[16:19, sel].T).sum(1)  # (K,)
+    z = (bary * G[FaceRows.z, sel].T).sum(1)  # (K,)
     return face, pix, bary, z
 
 

@@ -3,7 +3,8 @@
 A face only matters at the pixels whose centres lie within a cut-off radius of its
 projected triangle. Pairs are enumerated per face and image row (scanline runs), with
 no Python loop over faces or pixels; see :func:`face_pixel_pairs`. The per-face
-constants both rasterizers gather per pair are in :func:`face_table`.
+constants both rasterizers gather per pair are in :func:`face_table`, its rows named
+by :class:`FaceRows`.
 """
 
 from __future__ import annotations
@@ -130,12 +131,42 @@ def face_pixel_pairs(face_xy: torch.Tensor, height: int, width: int, radius: flo
     )
 
 
+class FaceRows:
+    """Row layout of :func:`face_table`: named rows of its (C, M) table.
+
+    The table stays one packed tensor so that a single ``index_select`` gathers
+    every constant of the selected faces; these name its rows. Corner k of a face
+    is its k-th vertex, edge k runs from corner k to k + 1.
+
+    Attributes:
+        vx: rows of a (3, M) float, x of corner k.
+        vy: rows of a (3, M) float, y of corner k.
+        ex: rows of a (3, M) float, x of edge k.
+        ey: rows of a (3, M) float, y of edge k.
+        inv_len2: rows of a (3, M) float, ``1 / |e_k|^2``.
+        inv_area2: row of an (M,) float, ``1 / (2 A)`` with A the signed area, 0
+            for degenerate faces.
+        z: rows of a (3, M) float, depth of corner k (``with_z`` tables only).
+        size: C without depths.
+        size_with_z: C with depths.
+    """
+
+    vx = slice(0, 3)
+    vy = slice(3, 6)
+    ex = slice(6, 9)
+    ey = slice(9, 12)
+    inv_len2 = slice(12, 15)
+    inv_area2 = 15
+    z = slice(16, 19)
+    size = 16
+    size_with_z = 19
+
+
 def face_table(face_verts: torch.Tensor, with_z: bool) -> torch.Tensor:
     """Per-face constants, one row each, gathered per pair along dim 1.
 
-    Rows: corners x (0-2), y (3-5), edge k -> k+1 x (6-8), y (9-11), 1/|e_k|^2
-    (12-14), 1/(2 A) (15, 0 for degenerate faces) and, with ``with_z``, the
-    corner depths (16-18).
+    Rows as named by :class:`FaceRows`: corners x, y, edges x, y, ``1/|e_k|^2``,
+    ``1/(2 A)`` and, with ``with_z``, the corner depths.
 
     Args:
         face_verts: (M, 3, 3) float.
@@ -150,7 +181,12 @@ def face_table(face_verts: torch.Tensor, with_z: bool) -> torch.Tensor:
     area2 = ex[0] * ey[1] - ey[0] * ex[1]  # (M,) twice the signed area
     degenerate = area2.abs() < _DEGENERATE_AREA
     inv_area2 = torch.where(degenerate, 0.0, 1.0 / torch.where(degenerate, 1.0, area2))
-    rows = [vx, vy, ex, ey, inv_len2, inv_area2[None]]
+    size = FaceRows.size_with_z if with_z else FaceRows.size
+    table = face_verts.new_empty(size, face_verts.shape[0])
+    table[FaceRows.vx], table[FaceRows.vy] = vx, vy
+    table[FaceRows.ex], table[FaceRows.ey] = ex, ey
+    table[FaceRows.inv_len2] = inv_len2
+    table[FaceRows.inv_area2] = inv_area2
     if with_z:
-        rows.append(face_verts[..., 2].T)
-    return torch.cat(rows, dim=0).contiguous()
+        table[FaceRows.z] = face_verts[..., 2].T
+    return table

@@ -54,7 +54,13 @@ import torch
 from torch import nn
 
 from pipeline.render.inputs import check_inputs, image_hw
-from pipeline.render.pairs import Spans, cutoff_radius, face_table, scanline_spans
+from pipeline.render.pairs import (
+    FaceRows,
+    Spans,
+    cutoff_radius,
+    face_table,
+    scanline_spans,
+)
 from pipeline.render.texture import face_sphere_uv_planes
 
 # Softmax weights below exp(-_SOFTMAX_CUTOFF) of the pixel maximum are dropped.
@@ -199,7 +205,8 @@ class _ForwardPairs:
 
     Attributes:
         call: sizes and settings.
-        table: (16 or 19, M) float, :func:`face_table` of the batched faces.
+        table: (16 or 19, M) float, :func:`face_table` of the batched faces,
+            rows named by :class:`FaceRows`.
         coverage: silhouette terms of the P pairs.
         color: the colour pairs, None for a silhouette-only call.
     """
@@ -245,22 +252,92 @@ def _chunks(total: int, device: torch.device):
     return [(a, min(a + step, total)) for a in range(0, total, step)] or [(0, 0)]
 
 
-def _run_table(sp: Spans, table: torch.Tensor, nf: int, height: int, width: int):
+class _RunRows:
+    """Row layout of :class:`_RunTable`'s ``rows``, a (C, R') table of per-run constants.
+
+    The constants stay one packed tensor so that a block takes those of its runs
+    with a single slice ``rows[:, first : first + count]``; these name its rows.
+    Edge k runs from corner k to k + 1 and ``apy = p_y - vy_k``, with p_y the y of
+    the run's pixel row.
+
+    Attributes:
+        px0: row of an (R',) float, x of the first pixel centre of the run.
+        edge: for each edge k, the rows of an (8, R') float: ``vx_k, ex_k, ey_k,
+            apy, ex_k / |e_k|^2, apy ey_k / |e_k|^2, ex_k apy / (2A), ey_k / (2A)``,
+            in that order.
+        nondegenerate: row of an (R',) float, 1 where ``1 / (2A) != 0``, else 0.
+        length: row of an (R',) float, the run length (masks the padding of
+            mixed blocks).
+        z: rows of a (3, R') float, depth of corner k (only when the face table
+            has depths).
+        size: C without depths.
+        size_with_z: C with depths.
+    """
+
+    px0 = 0
+    edge = (slice(1, 9), slice(9, 17), slice(17, 25))
+    nondegenerate = 25
+    length = 26
+    z = slice(27, 30)
+    size = 27
+    size_with_z = 30
+
+
+class _Block(NamedTuple):
+    """A dense (L, count) block of pairs: ``count`` consecutive runs, padded to L.
+
+    Attributes:
+        length: L, pairs per run slot (the block's longest run).
+        first: index of its first run in :class:`_RunTable`.
+        count: number of runs.
+        padded: whether it also holds shorter runs, whose slots past their end
+            are masked.
+    """
+
+    length: int
+    first: int
+    count: int
+    padded: bool
+
+
+class _RunTable(NamedTuple):
+    """The non-empty scanline runs sorted by length (R' runs), laid out in blocks.
+
+    Attributes:
+        rows: (27 or 30, R') float, per-run constants, rows named by
+            :class:`_RunRows`.
+        pix0: (R',) long, batched pixel ``n H W + i W + j`` of the first pixel of
+            each run.
+        face: (R',) long, batched face m of each run.
+        length: (R',) long, run lengths.
+        blocks: the dense blocks on the host, in pair order.
+    """
+
+    rows: torch.Tensor
+    pix0: torch.Tensor
+    face: torch.Tensor
+    length: torch.Tensor
+    blocks: list[_Block]
+
+
+def _run_table(
+    sp: Spans, table: torch.Tensor, nf: int, height: int, width: int
+) -> _RunTable:
     """Per-run constants for the dense blocks, runs sorted by length.
 
     Pairs are laid out block by block: all runs of length L form an (L, r)
     block (row = column offset in the run, column = run), so per-run constants
     broadcast along rows and no per-pair gather is needed.
 
+    Args:
+        sp: the scanline runs of the batched faces.
+        table: (16 or 19, M) float, :func:`face_table`.
+        nf: F.
+        height: H.
+        width: W.
+
     Returns:
-        rt: (27 or 30, R') float rows: px0, then for each edge k, 8 rows (vx, ex,
-            ey, p_y - vy, ex/|e|^2, (p_y - vy) ey/|e|^2, ex (p_y - vy)/(2A),
-            ey/(2A)), then the corner depths (if in ``table``), the
-            non-degenerate flag and the run length.
-        pix0: (R',) long, pixel index of the first pixel of each run.
-        face: (R',) long, batched face index of each run.
-        ncols: (R',) long, run lengths.
-        blocks: list of (L, first run, run count, padded) on the host.
+        The runs with their constants and block layout.
     """
     dtype = table.dtype
     ncols = sp.ncols
@@ -274,56 +351,92 @@ def _run_table(sp: Spans, table: torch.Tensor, nf: int, height: int, width: int)
     row = sp.fr_row.index_select(0, order)
     col0 = sp.fr_col0.index_select(0, order)
     T = table.index_select(1, face)  # (C, R')
+    vx, vy, ex, ey = T[FaceRows.vx], T[FaceRows.vy], T[FaceRows.ex], T[FaceRows.ey]
+    il, ia = T[FaceRows.inv_len2], T[FaceRows.inv_area2]  # (3, R'), (R',)
     py = (2 * row + 1).to(dtype) / height - 1.0
-    rows = [(2 * col0 + 1).to(dtype) / width - 1.0]
-    ia = T[15]
-    for k in range(3):
-        vx, ex, ey, il = T[k], T[6 + k], T[9 + k], T[12 + k]
-        apy = py - T[3 + k]
-        rows += [vx, ex, ey, apy, ex * il, apy * ey * il, ex * apy * ia, ey * ia]
-    if T.shape[0] > 16:
-        rows += [T[16], T[17], T[18]]
-    rows.append((ia != 0).to(dtype))
     nc = ncols.index_select(0, order)
-    rows.append(nc.to(dtype))  # run length, to mask the padding of mixed blocks
-    rt = torch.stack(rows)
+    # Stacked in _RunRows order: px0, edge 0-2, nondegenerate, length, z.
+    rows = [(2 * col0 + 1).to(dtype) / width - 1.0]
+    for k in range(3):
+        apy = py - vy[k]
+        rows += [
+            vx[k],
+            ex[k],
+            ey[k],
+            apy,
+            ex[k] * il[k],
+            apy * ey[k] * il[k],
+            ex[k] * apy * ia,
+            ey[k] * ia,
+        ]
+    rows += [(ia != 0).to(dtype), nc.to(dtype)]
+    if T.shape[0] == FaceRows.size_with_z:
+        rows += list(T[FaceRows.z])
     pix0 = (face // nf) * (height * width) + row * width + col0
-    return rt, pix0, face, nc, _block_layout(counts, table.device.type == "cpu")
+    blocks = _block_layout(counts, table.device.type == "cpu")
+    return _RunTable(torch.stack(rows), pix0, face, nc, blocks)
 
 
-def _block_layout(counts: list, cpu: bool) -> list:
-    """Group runs (sorted by length) into blocks (length, first run, runs, padded).
+@dataclass(slots=True)
+class _Bucket:
+    """Runs of neighbouring lengths that :func:`_block_layout` pads to one length.
+
+    Attributes:
+        first: index of its first run (runs are sorted by length).
+        count: number of runs.
+        pairs: real pairs, the sum of its run lengths.
+        length: its longest run length.
+        nlengths: number of distinct run lengths in it.
+    """
+
+    first: int
+    count: int
+    pairs: int
+    length: int
+    nlengths: int
+
+
+def _block_layout(counts: list, cpu: bool) -> list[_Block]:
+    """Group runs (sorted by length) into blocks.
 
     Neighbouring lengths share a block (padded to the longest) while that block
     stays small or wastes under 6%; on CPU blocks are then cut to ~_CPU_CHUNK
     pairs so that their temporaries stay in cache.
+
+    Args:
+        counts: ``counts[L]`` = number of runs of length L.
+        cpu: whether the pairs are on CPU.
+
+    Returns:
+        The blocks, in pair order.
     """
     small = _CPU_CHUNK if cpu else 1 << 16
-    buckets, cur = [], None  # cur = [first run, runs, real pairs, longest, lengths]
+    buckets, cur = [], None
     start = 0
     for length in range(1, len(counts)):
         n = counts[length]
         if n == 0:
             continue
         if cur is not None:
-            padded = length * (cur[1] + n)
-            if padded <= small or padded <= 1.06 * (cur[2] + length * n):
-                cur[1] += n
-                cur[2] += length * n
-                cur[3] = length
-                cur[4] += 1
+            padded = length * (cur.count + n)
+            if padded <= small or padded <= 1.06 * (cur.pairs + length * n):
+                cur.count += n
+                cur.pairs += length * n
+                cur.length = length
+                cur.nlengths += 1
                 start += n
                 continue
             buckets.append(cur)
-        cur = [start, n, length * n, length, 1]
+        cur = _Bucket(start, n, length * n, length, 1)
         start += n
     if cur is not None:
         buckets.append(cur)
     blocks = []
-    for first, runs, _, length, nlen in buckets:
-        step = max(1, _CPU_CHUNK // length) if cpu else runs
-        for a in range(first, first + runs, step):
-            blocks.append((length, a, min(step, first + runs - a), nlen > 1))
+    for bk in buckets:
+        step = max(1, _CPU_CHUNK // bk.length) if cpu else bk.count
+        end = bk.first + bk.count
+        for a in range(bk.first, end, step):
+            blocks.append(_Block(bk.length, a, min(step, end - a), bk.nlengths > 1))
     return blocks
 
 
@@ -361,18 +474,18 @@ def _closest_edge(r: torch.Tensor, px: torch.Tensor) -> _ClosestEdge:
     (2A)``.
 
     Args:
-        r: (C, runs) float, the block's columns of :func:`_run_table`'s ``rt``.
+        r: (C, runs) float, the block's columns of :class:`_RunTable`'s ``rows``.
         px: (L, runs) float, x of the pixel centres.
     """
     bary = [None, None, None]
     for k in range(3):
-        vx, ex, ey, apy, a_, b_, c_, d_ = r[1 + 8 * k : 9 + 8 * k]
+        vx, ex, ey, apy, ex_il, apy_ey_il, ex_apy_ia, ey_ia = r[_RunRows.edge[k]]
         apx = px - vx
-        tk = torch.addcmul(b_, apx, a_).clamp_(0.0, 1.0)
+        tk = torch.addcmul(apy_ey_il, apx, ex_il).clamp_(0.0, 1.0)
         rxk = torch.addcmul(apx, tk, ex, value=-1.0)
         ryk = torch.addcmul(apy, tk, ey, value=-1.0)
         d2k = (rxk * rxk).addcmul_(ryk, ryk)
-        bary[(k + 2) % 3] = torch.addcmul(c_, apx, d_, value=-1.0)
+        bary[(k + 2) % 3] = torch.addcmul(ex_apy_ia, apx, ey_ia, value=-1.0)
         if k == 0:
             d2, t, rx, ry = d2k, tk, rxk, ryk
             edge = torch.zeros_like(px)
@@ -413,7 +526,7 @@ def _store_coverage(out, at, ce, r, pad_idx, neg_inv_sigma, cut2) -> torch.Tenso
     far = torch.ge(ce.d2, cut2, out=torch.empty_like(ce.d2))
     keep = 1.0 - far + far * ins  # 0 for outside pairs beyond the cut-off
     if pad_idx is not None:  # slots past the end of shorter runs
-        keep.mul_(torch.lt(pad_idx, r[-1], out=torch.empty_like(ce.d2)))
+        keep.mul_(torch.lt(pad_idx, r[_RunRows.length], out=torch.empty_like(ce.d2)))
     ex_ = torch.exp(ce.d2 * neg_inv_sigma)
     one_pe = ex_ + 1.0
     torch.mul(
@@ -441,7 +554,7 @@ def _store_depths(out, at, face, ce, keep, r, call) -> None:
         face: (runs,) long, batched face of each run.
         ce: the block's :class:`_ClosestEdge`.
         keep: (L, runs) float, from :func:`_store_coverage`.
-        r: (C, runs) float, the block's per-run rows (corner depths at 25-27).
+        r: (30, runs) float, the block's per-run rows, with depths.
         call: the call's settings.
     """
     length, runs = keep.shape
@@ -450,9 +563,11 @@ def _store_depths(out, at, face, ce, keep, r, call) -> None:
     _block(out.face, at, length, runs).copy_(face.expand(length, runs))
     c0, c1, c2 = (b.clamp(0.0, 1.0) for b in ce.bary)
     den = (c0 + c1).add_(c2).clamp_min_(1e-12)
-    z = (c0 * r[25]).addcmul_(c1, r[26]).addcmul_(c2, r[27]).div_(den)
+    z0, z1, z2 = r[_RunRows.z]
+    z = (c0 * z0).addcmul_(c1, z1).addcmul_(c2, z2).div_(den)
     zbar = z.mul_(zscale).add_(zshift)
-    valid = keep * r[-2] * torch.ge(zbar, 0.0, out=torch.empty_like(keep))
+    nondegenerate = r[_RunRows.nondegenerate]
+    valid = keep * nondegenerate * torch.ge(zbar, 0.0, out=torch.empty_like(keep))
     valid.mul_(torch.le(zbar, 1.0, out=torch.empty_like(keep)))
     torch.add(zbar, valid - 1.0, alpha=1e30, out=_block(out.zbar, at, length, runs))
     for k in range(3):
@@ -475,11 +590,9 @@ def _pairs_forward(
         The coverage terms, and the depth candidates (None without colour).
     """
     dev, dtype = table.device, table.dtype
-    rt, pix0, face, nc, blocks = _run_table(
-        sp, table, call.num_faces, call.height, call.width
-    )
-    face3 = face * 3
-    P = sum(length * n for length, _, n, _ in blocks)
+    rt = _run_table(sp, table, call.num_faces, call.height, call.width)
+    face3 = rt.face * 3
+    P = sum(b.length * b.count for b in rt.blocks)
     pix = torch.empty(P, dtype=torch.long, device=dev)
     kedge = torch.empty(P, dtype=torch.long, device=dev)
     cov = _CoverageTerms(pix, kedge, *torch.empty(5, P, dtype=dtype, device=dev))
@@ -490,24 +603,25 @@ def _pairs_forward(
             torch.empty(P, dtype=dtype, device=dev),
             torch.empty(3, P, dtype=dtype, device=dev),
         )
-    lmax = max((b[0] for b in blocks), default=1)
+    lmax = max((b.length for b in rt.blocks), default=1)
     kf = torch.arange(lmax, dtype=dtype, device=dev)[:, None] * (2.0 / call.width)
     kl = torch.arange(lmax, device=dev)[:, None]  # (L, 1)
     kidx = torch.arange(lmax, dtype=dtype, device=dev)[:, None]
     neg_inv_sigma, cut2 = -1.0 / call.sigma, radius * radius
     s = 0
-    for length, r0, nr, padded in blocks:
-        r = rt[:, r0 : r0 + nr]  # (C, nr), rows broadcast over the block
-        ce = _closest_edge(r, r[0] + kf[:length])  # pixel x: (L, nr)
+    for length, r0, nr, padded in rt.blocks:
+        runs = slice(r0, r0 + nr)
+        r = rt.rows[:, runs]  # (C, nr), rows broadcast over the block
+        ce = _closest_edge(r, r[_RunRows.px0] + kf[:length])  # pixel x: (L, nr)
         pad_idx = kidx[:length] if padded else None
         keep = _store_coverage(cov, s, ce, r, pad_idx, neg_inv_sigma, cut2)
         k_pix = (
-            torch.minimum(kl[:length], nc[r0 : r0 + nr] - 1) if padded else kl[:length]
+            torch.minimum(kl[:length], rt.length[runs] - 1) if padded else kl[:length]
         )
-        torch.add(pix0[r0 : r0 + nr], k_pix, out=_block(pix, s, length, nr))
-        torch.add(face3[r0 : r0 + nr], ce.edge.long(), out=_block(kedge, s, length, nr))
+        torch.add(rt.pix0[runs], k_pix, out=_block(pix, s, length, nr))
+        torch.add(face3[runs], ce.edge.long(), out=_block(kedge, s, length, nr))
         if depth is not None:
-            _store_depths(depth, s, face[r0 : r0 + nr], ce, keep, r, call)
+            _store_depths(depth, s, rt.face[runs], ce, keep, r, call)
         s += length * nr
     return cov, depth
 
@@ -745,7 +859,8 @@ def _depth_backward(gz, col, a, b, table, call, g_face) -> None:
         col: the colour pairs.
         a: first pair.
         b: end of the pairs.
-        table: (19, M) float, :func:`face_table` with depths.
+        table: (19, M) float, :func:`face_table` with depths (rows named by
+            :class:`FaceRows`).
         call: the call's sizes.
         g_face: (9, M) float, the face-corner gradient ``[3 i + c, m]``.
     """
@@ -755,7 +870,7 @@ def _depth_backward(gz, col, a, b, table, call, g_face) -> None:
     cl = raw.clamp(0.0, 1.0)
     s = cl.sum(0).clamp_min_(1e-12)
     bary = cl.div_(s)
-    zf = G[16:19]
+    zf = G[FaceRows.z]
     z = (bary * zf).sum(0)
     for i in range(3):
         g_face[3 * i + 2].scatter_add_(0, face, bary[i] * gz)
@@ -764,12 +879,12 @@ def _depth_backward(gz, col, a, b, table, call, g_face) -> None:
     inner = torch.gt(raw, 0.0, out=torch.empty_like(raw))
     inner.mul_(torch.lt(raw, 1.0, out=torch.empty_like(raw)))
     g_w = (zf - z).mul_(inner).mul_(gz / s)  # (3, c)
-    g_n = (g_w - (g_w * raw).sum(0)).mul_(G[15])
+    g_n = (g_w - (g_w * raw).sum(0)).mul_(G[FaceRows.inv_area2])
     rem = col.pix[a:b] % (call.height * call.width)
     px = (2 * (rem % call.width) + 1).to(raw.dtype) / call.width - 1.0
     py = (2 * torch.div(rem, call.width, rounding_mode="floor") + 1).to(raw.dtype)
     py = py / call.height - 1.0
-    qx, qy = G[0:3] - px, G[3:6] - py  # corners relative to p
+    qx, qy = G[FaceRows.vx] - px, G[FaceRows.vy] - py  # corners relative to p
     for k in range(3):
         prev, nxt = (k - 1) % 3, (k + 1) % 3
         # dN_prev/dv_k = (qy_{k+1}, -qx_{k+1}); dN_next/dv_k = (-qy_{k-1}, qx_{k-1}).
