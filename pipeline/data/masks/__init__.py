@@ -2,23 +2,20 @@
 
 - :mod:`~pipeline.data.masks.rules`: which instance is an annotated object's mask;
 - :mod:`~pipeline.data.masks.formats`: the input formats (PNG, COCO RLE, detectron2,
-  VOC, SBD, CMR), one :class:`MaskReader` each (``open_reader(fmt, folder, ctx)``);
+  VOC, SBD, CMR), one :class:`MaskReader` each (``open_reader(fmt, folder, ctx)``),
+  in the sibling modules ``png``, ``results`` (COCO RLE, detectron2), ``voc``,
+  ``sbd`` and ``cmr``, on the base class and context of ``reader``;
 - :mod:`~pipeline.data.masks.importer`: :func:`import_masks`, which writes
   ``<id>.png`` and ``meta.json`` for a source collection from one input or from a
   chain of ground-truth inputs before it (:func:`gt_mask_chain`).
 """
 
+from pipeline.data.masks.cmr import rasterize_polygons
 from pipeline.data.masks.formats import (
-    COCO_NAMES,
-    COCO_TO_PASCAL,
     MASK_FORMATS,
-    VOC_CLASSES,
-    MaskReader,
-    ReadContext,
     check_mask_folder,
     detect_mask_format,
     open_reader,
-    rasterize_polygons,
 )
 from pipeline.data.masks.importer import (
     GT_MASK_KEYS,
@@ -27,11 +24,14 @@ from pipeline.data.masks.importer import (
     import_masks,
     load_keypoints,
 )
+from pipeline.data.masks.reader import MaskReader, ReadContext
+from pipeline.data.masks.results import COCO_NAMES, COCO_TO_PASCAL
 from pipeline.data.masks.rules import (
     choose_instance,
     contained_instance,
     voc_object_mask,
 )
+from pipeline.data.masks.voc import VOC_CLASSES
 from pipeline.data.rle import encode_rle
 
 __all__ = [

@@ -32,13 +32,8 @@ from pipeline.atomic import atomic_dir, write_json
 from pipeline.data.errors import BadRecords, DataError, read_json
 from pipeline.data.images import write_mask
 from pipeline.data.manifest import read_manifest
-from pipeline.data.masks.formats import (
-    MASK_FORMATS,
-    MaskReader,
-    ReadContext,
-    check_mask_folder,
-    open_reader,
-)
+from pipeline.data.masks.formats import MASK_FORMATS, check_mask_folder, open_reader
+from pipeline.data.masks.reader import MaskReader, ReadContext
 from pipeline.data.schema import FORMAT_VERSION
 
 if TYPE_CHECKING:
@@ -132,7 +127,7 @@ def import_masks(
         gt_only_splits: with a chain, the splits that take ground-truth masks only.
         mapping: ``detectron2`` only: image / category id mapping (dict or JSON path).
         category_map: result category name -> collection category (default
-            :data:`~pipeline.data.masks.formats.COCO_TO_PASCAL`; ``"*"`` maps every
+            :data:`~pipeline.data.masks.results.COCO_TO_PASCAL`; ``"*"`` maps every
             other name).
         score_threshold: minimum detection score.
         on_bad_record: ``error`` or ``skip`` for bad records (mask of the wrong size,
