@@ -1,35 +1,8 @@
-# The only source of settings. Read through pipeline/config.py (typed, unknown keys rejected).
-# Switch profile with `make repro PROFILE=tiny|cpu|paper` (rewrites the line below).
+# The only source of settings, and what DVC records: every stage runs with the values below.
+# Read through pipeline/config.py (typed, unknown keys rejected). `profile:` names the preset
+# of profiles.yaml last applied; `python -m pipeline profile tiny|cpu|paper` (or
+# `make repro PROFILE=...`) writes that preset's values into the sections below.
 profile: cpu
-
-# Dotted overrides applied on top of the sections below. A profile scales sizes, never the graph.
-profiles:
-  tiny:        # CI smoke: the whole graph on a tiny subset, a few steps per setting
-    data.synth.p3d_per_subtype: 5
-    data.synth.cub_per_shape_type: 5
-    data.synth.image_height: 96
-    data.synth.image_width: 128
-    preprocess.image_size: 64
-    train.epochs: 2
-    train.max_steps_per_epoch: 1
-    train.batch_size: 4
-    train.artifacts_every_epochs: 1
-    eval.latency_repeats: 3
-    eval.qualitative_count: 2
-  cpu: {}      # the defaults below: the main job on a 2-core machine, synthetic data
-  paper:       # the paper's schedule, real data, for a GPU
-    data.source: real
-    preprocess.image_size: 256
-    train.epochs: 500
-    train.max_steps_per_epoch: 0
-    train.lr: 1.0e-4
-    train.lr_after_subdivision: 1.0e-5
-    train.meanshape_lr_scale: 1.0
-    train.num_workers: 4
-    train.deterministic: true  # on CUDA: seeded, not bit-exact (README, "On a GPU")
-    train.artifacts_every_epochs: 20
-    eval.latency_repeats: 100
-    eval.qualitative_count: 16
 
 data:
   source: synthetic          # synthetic | real (then fill data.real.* with local paths)
@@ -84,8 +57,8 @@ train:
   batch_size: 16
   # Paper: 1e-4 then 1e-5 over ~150k steps (the paper profile). Adam moves a meanshape vertex
   # by about lr per step, so the cpu profile's few hundred steps need 10x the rate.
-  lr: 1.0e-3
-  lr_after_subdivision: 1.0e-4
+  lr: 0.001
+  lr_after_subdivision: 0.0001
   # Adam moves a vertex by about its LR per step, so a meanshape can travel at most
   # lr * scale * steps: 1e-4 x 150k = 15 in the paper, 1e-3 x 180 = 0.18 here (the sphere's
   # radius is 0.25). The cpu profile gives the meanshapes 10x the network's LR; paper: 1.

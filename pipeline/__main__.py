@@ -1,6 +1,6 @@
 """The user-facing CLI. Usage:
 
-    python -m pipeline profile tiny|cpu|paper
+    python -m pipeline profile [tiny|cpu|paper]
     python -m pipeline import cub --images CUB_200_2011 --annotations UCMR_CUB_data/cub --split train --out DIR
     python -m pipeline import pascal3d --root PASCAL3D+_release1.1 --classes car,aeroplane \\
         --masks DIR --mask-source pointrend --split train --out DIR
@@ -11,28 +11,47 @@
 from __future__ import annotations
 
 import argparse
-import re
 import sys
 from pathlib import Path
 
-from pipeline.config import MASK_SOURCES, PROFILES, ParamsError, load_params
+from pipeline.config import (
+    MASK_SOURCES,
+    PRESETS_FILE,
+    PROFILES,
+    ParamsError,
+    apply_preset,
+    load_params,
+    load_presets,
+    preset_differences,
+    preset_values,
+)
 
 
 def _profile(args: argparse.Namespace) -> int:
+    """Write a preset of profiles.yaml into params.yaml, or show how they differ."""
+    from pipeline.atomic import atomic_write_text
+
     path = Path(args.params)
-    text = path.read_text()
-    new, n = re.subn(r"(?m)^profile:\s*\S+", f"profile: {args.name}", text, count=1)
-    if n != 1:
-        print(f"error: {path}: no top-level 'profile:' line", file=sys.stderr)
-        return 2
-    path.write_text(new)
+    presets_path = Path(args.presets or path.with_name(PRESETS_FILE))
     try:
-        load_params(path)
-    except ParamsError as e:
-        path.write_text(text)
+        text = path.read_text()
+        presets = load_presets(presets_path)
+        if args.name is None:
+            name = load_params(path).profile
+            diff = preset_differences(text, presets, name)
+            print(f"{path}: profile = {name}")
+            for key, (have, preset) in diff.items():
+                print(f"  {key}: {have!r} (preset {name}: {preset!r})")
+            return 0
+        new = apply_preset(text, presets, args.name, str(path))
+    except (OSError, ParamsError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
-    print(f"{path}: profile = {args.name}")
+    if new != text:
+        atomic_write_text(path, new)
+    print(
+        f"{path}: profile = {args.name} ({len(preset_values(presets, args.name))} keys)"
+    )
     return 0
 
 
@@ -213,9 +232,16 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sub = p.add_subparsers(dest="command", required=True)
 
-    pr = sub.add_parser("profile", help="switch params.yaml's profile")
-    pr.add_argument("name", choices=PROFILES)
+    pr = sub.add_parser(
+        "profile",
+        help="write a preset of profiles.yaml into params.yaml (no name: show the "
+        "keys where params.yaml differs from its preset)",
+    )
+    pr.add_argument("name", nargs="?", choices=PROFILES)
     pr.add_argument("--params", default="params.yaml")
+    pr.add_argument(
+        "--presets", default=None, help="default: profiles.yaml beside --params"
+    )
     pr.set_defaults(func=_profile)
 
     imp = sub.add_parser(

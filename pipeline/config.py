@@ -1,12 +1,18 @@
 """Typed, frozen views over ``params.yaml`` (the only settings source).
 
-``load_params(path, profile=None)`` reads the YAML with ``safe_load``, applies the
-chosen profile's dotted overrides (``profiles.<name>``), then builds the
+``load_params(path)`` reads the YAML with ``safe_load`` and builds the
 dataclasses below; unknown keys and wrong types raise :class:`ParamsError`
 naming the key path, e.g. ``params.yaml: train.epochs: expected int, got str``.
 The dataclasses carry types and validation only: every key, ``null`` ones
 included, must be present in the file (a missing key is an error naming its path),
-so ``params.yaml`` is the one place a value lives.
+so ``params.yaml`` is the one place a value lives: what a stage runs with is what DVC
+records.
+
+Profiles are presets *applied to* ``params.yaml``, not read by the stages: the presets
+live in ``profiles.yaml`` (:func:`load_presets`), and :func:`apply_preset` writes one
+preset's values into their sections of the params text (``python -m pipeline profile
+NAME``). The ``cpu`` preset lists every key that any preset sets, so applying a preset
+always writes the same keys, and switching presets and back gives the same text.
 
 When :func:`record_reads` is on, reading a field of a loaded params object records
 its dotted key (``train.lr``) in a process-wide set, :func:`recorded_reads`; this is
@@ -18,10 +24,10 @@ and do not count.
 from __future__ import annotations
 
 import contextlib
-import copy
 import dataclasses
 import hashlib
 import json
+import re
 import threading
 import types
 import typing
@@ -269,7 +275,6 @@ class Params(_Section):
     settings: dict[str, Setting]
     # seed replicas of settings (``replica_of``, ``seed`` >= 1): seeds/dvc.yaml's runs
     seeds: dict[str, Setting]
-    profiles: dict[str, dict[str, Any]]
 
     def setting(self, name: str) -> Setting:
         """The named setting or seed replica, or a ``KeyError`` listing the known names.
@@ -302,24 +307,50 @@ class Params(_Section):
         d = self.to_dict()
         d.pop("settings")
         d.pop("seeds")
-        d.pop("profiles")
-        return _flatten(d)
+        return flatten(d)
 
-    def digest(self) -> str:
-        """Short hash of the resolved params (tags runs and checkpoints).
+    def digest(self, keys: list[str] | None = None) -> str:
+        """Short hash of params values (tags runs and checkpoints).
 
-        The :data:`LAUNCH_KEYS` (how many processes, how long a collective may wait)
-        are left out, also from the ``profiles`` overrides: a run killed on 8 GPUs,
-        or by a timeout, resumes under another launch instead of starting over.
+        Args:
+            keys: the dotted keys to hash (a stage's inputs, :func:`values_of`);
+                default: every key. The :data:`LAUNCH_KEYS` (how many processes,
+                how long a collective may wait) are always left out, so a run killed
+                on 8 GPUs, or by a timeout, resumes under another launch.
+
+        Returns:
+            12 hex digits.
         """
         d = self.to_dict()
+        values = flatten(d) if keys is None else values_of(d, keys)
         for key in LAUNCH_KEYS:
+            values.pop(key, None)
             section, name = key.split(".")
-            d[section].pop(name, None)
-            for overrides in d["profiles"].values():
-                overrides.pop(key, None)
-        blob = json.dumps(d, sort_keys=True, default=str).encode()
+            if isinstance(values.get(section), dict):
+                values[section] = {
+                    k: v for k, v in values[section].items() if k != name
+                }
+        blob = json.dumps(values, sort_keys=True, default=str).encode()
         return hashlib.sha256(blob).hexdigest()[:12]
+
+
+def values_of(d: dict[str, Any], keys: list[str]) -> dict[str, Any]:
+    """``{dotted key: value}`` of a nested params dict, for the given dotted keys.
+
+    A key naming a section gives the whole section (as DVC records it).
+
+    Raises:
+        KeyError: a key not in ``d``.
+    """
+    out = {}
+    for key in keys:
+        node: Any = d
+        for part in key.split("."):
+            if not isinstance(node, dict) or part not in node:
+                raise KeyError(f"params: {key}: no such key")
+            node = node[part]
+        out[key] = node
+    return out
 
 
 def _plain(x: Any) -> Any:
@@ -330,12 +361,13 @@ def _plain(x: Any) -> Any:
     return x
 
 
-def _flatten(d: dict, prefix: str = "") -> dict[str, Any]:
+def flatten(d: dict, prefix: str = "") -> dict[str, Any]:
+    """``{"train": {"lr": 1e-4}}`` as ``{"train.lr": 1e-4}`` (the keys DVC records)."""
     out: dict[str, Any] = {}
     for k, v in d.items():
         key = f"{prefix}{k}"
         if isinstance(v, dict):
-            out.update(_flatten(v, key + "."))
+            out.update(flatten(v, key + "."))
         else:
             out[key] = v
     return out
@@ -427,30 +459,15 @@ def _build(cls: type, raw: dict, path: str, src: str) -> Any:
     return obj
 
 
-def apply_overrides(
-    raw: dict, overrides: dict[str, Any], src: str, profile: str
-) -> dict:
-    """Apply dotted ``{"train.epochs": 3}`` overrides to a nested dict (a copy)."""
-    out = copy.deepcopy(raw)
-    for dotted, value in overrides.items():
-        node = out
-        parts = dotted.split(".")
-        for part in parts[:-1]:
-            if not isinstance(node.get(part), dict):
-                raise ParamsError(
-                    f"{src}: profiles.{profile}.{dotted}: no such section {part!r}"
-                )
-            node = node[part]
-        node[parts[-1]] = value  # an unknown leaf is reported by the schema check
-    return out
-
-
 def load_params(path: str | Path = "params.yaml", profile: str | None = None) -> Params:
-    """Read, profile-resolve and type-check a params file.
+    """Read and type-check a params file.
 
     Args:
         path: the YAML file.
-        profile: ``tiny``, ``cpu`` or ``paper``; default: the file's ``profile`` key.
+        profile: ``None`` (what the stages do): the file as it is. A preset name:
+            the file with that preset of ``profiles.yaml`` (beside ``path``) applied
+            in memory, as ``python -m pipeline profile NAME`` would write it; for
+            benchmarks and tools that ask "what would this profile run".
 
     Returns:
         The frozen :class:`Params`.
@@ -459,53 +476,227 @@ def load_params(path: str | Path = "params.yaml", profile: str | None = None) ->
         ParamsError: unknown key, wrong type or missing key, naming its path.
     """
     src = str(path)
+    text = _read_text(Path(path))
+    if profile is not None:
+        presets = load_presets(Path(path).with_name(PRESETS_FILE))
+        text = apply_preset(text, presets, profile, src)
+    return params_from_dict(_parse(text, src), src=src)
+
+
+def params_from_dict(raw: dict, src: str = "params") -> Params:
+    """Like :func:`load_params`, from an already-parsed mapping."""
+    if "profile" not in raw:
+        raise ParamsError(f"{src}: profile: missing required key")
+    if raw["profile"] not in PROFILES:
+        raise ParamsError(
+            f"{src}: profile: expected one of {list(PROFILES)}, got {raw['profile']!r}"
+        )
+    return _check_settings_and_build(raw, src)
+
+
+def _read_text(path: Path) -> str:
     try:
-        text = Path(path).read_text()
+        return path.read_text()
     except OSError as e:
-        raise ParamsError(f"{src}: cannot read: {e.strerror}") from None
+        raise ParamsError(f"{path}: cannot read: {e.strerror}") from None
+
+
+def _parse(text: str, src: str) -> dict:
     try:
         raw = yaml.safe_load(text) or {}
     except yaml.YAMLError as e:
         raise ParamsError(f"{src}: invalid YAML: {e}") from None
     if not isinstance(raw, dict):
         raise ParamsError(f"{src}: top level must be a mapping")
-    return params_from_dict(raw, profile=profile, src=src)
+    return raw
 
 
-def params_from_dict(
-    raw: dict, profile: str | None = None, src: str = "params"
-) -> Params:
-    """Like :func:`load_params`, from an already-parsed mapping."""
-    for key in ("profile", "profiles"):
-        if key not in raw:
-            raise ParamsError(f"{src}: {key}: missing required key")
-    profiles = raw["profiles"]
-    if not isinstance(profiles, dict):
-        raise ParamsError(f"{src}: profiles: expected a mapping")
-    name = profile or raw["profile"]
-    if name not in PROFILES:
-        raise ParamsError(
-            f"{src}: profile: expected one of {list(PROFILES)}, got {name!r}"
-        )
-    for pname, overrides in sorted(profiles.items(), key=lambda kv: kv[0] != name):
-        if pname not in PROFILES:
-            raise ParamsError(f"{src}: profiles.{pname}: unknown profile")
-        if not isinstance(overrides, dict):
+# --- presets (profiles.yaml) applied to params.yaml ----------------------------------
+
+PRESETS_FILE = "profiles.yaml"
+BASE_PRESET = "cpu"  # lists every key a preset sets: the values other presets leave out
+
+
+def load_presets(path: str | Path = PRESETS_FILE) -> dict[str, dict[str, Any]]:
+    """The presets of ``profiles.yaml``: ``{name: {dotted key: value}}``.
+
+    Raises:
+        ParamsError: an unknown preset, a key outside the params sections, or a key
+            some preset sets that the ``cpu`` preset does not list.
+    """
+    src = str(path)
+    raw = _parse(_read_text(Path(path)), src)
+    for name, values in raw.items():
+        if name not in PROFILES:
             raise ParamsError(
-                f"{src}: profiles.{pname}: expected a mapping of dotted keys"
+                f"{src}: {name}: unknown preset; expected one of {list(PROFILES)}"
             )
-        for dotted in overrides:
+        if not isinstance(values, dict):
+            raise ParamsError(f"{src}: {name}: expected a mapping of dotted keys")
+        for dotted in values:
             if not isinstance(dotted, str) or dotted.split(".")[0] not in _SECTIONS:
-                raise ParamsError(f"{src}: profiles.{pname}.{dotted}: unknown section")
-        # every profile must type-check, not only the selected one
-        trial = apply_overrides(raw, overrides, src, pname)
-        trial["profile"] = pname
-        _check_settings_and_build(trial, f"{src} (profile {pname})")
-    if name not in profiles:
-        raise ParamsError(f"{src}: profiles.{name}: missing required key")
-    resolved = apply_overrides(raw, profiles[name], src, name)
-    resolved["profile"] = name
-    return _check_settings_and_build(resolved, src)
+                raise ParamsError(f"{src}: {name}.{dotted}: unknown section")
+    missing = [n for n in PROFILES if n not in raw]
+    if missing:
+        raise ParamsError(f"{src}: {missing[0]}: missing preset")
+    base = raw[BASE_PRESET]
+    for name, values in raw.items():
+        for dotted in values:
+            if dotted not in base:
+                raise ParamsError(
+                    f"{src}: {name}.{dotted}: not in the {BASE_PRESET} preset (it "
+                    "lists every key a preset sets, with its default value)"
+                )
+    return raw
+
+
+def preset_values(presets: dict[str, dict[str, Any]], name: str) -> dict[str, Any]:
+    """Every key a preset writes: its own values, the ``cpu`` preset's for the rest."""
+    if name not in presets:
+        raise ParamsError(f"profile: expected one of {list(presets)}, got {name!r}")
+    return {**presets[BASE_PRESET], **presets[name]}
+
+
+def apply_preset(
+    text: str, presets: dict[str, dict[str, Any]], name: str, src: str = "params"
+) -> str:
+    """``params.yaml`` text with preset ``name`` written into its sections.
+
+    Each key's value is replaced in place on its own line (comments and layout are
+    kept), and the top-level ``profile:`` line names the preset. The result is checked:
+    it parses to the preset's values and type-checks as params.
+
+    Raises:
+        ParamsError: a key not found as a block-style line of the text, or a preset
+            whose values do not type-check (naming the preset and the key).
+    """
+    values = preset_values(presets, name)
+    lines = text.splitlines(keepends=True)
+    for dotted, value in values.items():
+        i = _find_key_line(lines, dotted, src)
+        if _line_value(lines[i]) != value:  # a line that already says it stays as it is
+            lines[i] = _with_value(lines[i], _scalar(value))
+    i = _find_key_line(lines, "profile", src)
+    lines[i] = _with_value(lines[i], name)
+    out = "".join(lines)
+    raw = _parse(out, src)
+    for dotted, value in values_of(raw, list(values)).items():
+        if value != values[dotted]:  # the written text reads back as the preset
+            raise ParamsError(
+                f"{src}: {dotted}: {value!r} written for {values[dotted]!r}"
+            )
+    params_from_dict(raw, src=f"{src} (profile {name})")
+    return out
+
+
+def preset_differences(
+    params_text: str, presets: dict[str, dict[str, Any]], name: str
+) -> dict[str, tuple[Any, Any]]:
+    """``{key: (params value, preset value)}`` where params differ from preset ``name``."""
+    raw = _parse(params_text, "params")
+    values = preset_values(presets, name)
+    have = values_of(raw, list(values))
+    return {k: (have[k], v) for k, v in values.items() if have[k] != v}
+
+
+_KEY_LINE = re.compile(r"^(?P<indent> *)(?P<key>[A-Za-z_][\w]*):(?P<rest>.*)$")
+
+
+def _find_key_line(lines: list[str], dotted: str, src: str) -> int:
+    """Index of the block-style line holding ``dotted`` (nested by indentation)."""
+    parts = dotted.split(".")
+    start, end, indent = 0, len(lines), 0
+    for depth, part in enumerate(parts):
+        found = None
+        for i in range(start, end):
+            m = _KEY_LINE.match(lines[i].rstrip("\n"))
+            if m is None:
+                continue
+            width = len(m["indent"])
+            if (
+                width < indent
+                and lines[i].strip()
+                and not lines[i].lstrip().startswith("#")
+            ):
+                break
+            if width == indent and m["key"] == part:
+                found = i
+                break
+        if found is None:
+            raise ParamsError(
+                f"{src}: {dotted}: no block-style line for {part!r} to write the preset into"
+            )
+        if depth < len(parts) - 1:  # the section's block: the lines indented deeper
+            start, end = found + 1, _block_end(lines, found + 1, indent)
+            indent = _child_indent(lines, start, end, dotted, src)
+        else:
+            return found
+    raise AssertionError("unreachable")
+
+
+def _block_end(lines: list[str], start: int, indent: int) -> int:
+    for i in range(start, len(lines)):
+        stripped = lines[i].strip()
+        if stripped and not stripped.startswith("#"):
+            if len(lines[i]) - len(lines[i].lstrip(" ")) <= indent:
+                return i
+    return len(lines)
+
+
+def _child_indent(lines: list[str], start: int, end: int, dotted: str, src: str) -> int:
+    for i in range(start, end):
+        stripped = lines[i].strip()
+        if stripped and not stripped.startswith("#"):
+            return len(lines[i]) - len(lines[i].lstrip(" "))
+    raise ParamsError(f"{src}: {dotted}: empty section")
+
+
+def _scalar(value: Any) -> str:
+    """A YAML plain scalar that ``safe_load`` reads back as ``value``."""
+    if value is None:
+        return "null"
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, int):
+        return str(value)
+    if isinstance(value, float):
+        text = repr(value)
+        if "e" in text and "." not in text.split("e")[0]:  # YAML 1.1 floats need a dot
+            mantissa, exponent = text.split("e")
+            text = f"{mantissa}.0e{exponent}"
+        return text
+    if isinstance(value, str):
+        dumped = yaml.safe_dump(value, default_flow_style=True, width=1 << 16)
+        return dumped.removesuffix("\n").removesuffix("\n...").strip()
+    raise ParamsError(f"profile value {value!r}: expected a scalar")
+
+
+def _line_value(line: str) -> Any:
+    """The value a ``key: value  # comment`` line gives its key."""
+    try:
+        return next(iter((yaml.safe_load(line.strip()) or {None: None}).values()))
+    except yaml.YAMLError:
+        return _MISSING
+
+
+_MISSING = object()
+
+
+def _with_value(line: str, value: str) -> str:
+    """``line`` (``  key: old  # comment``) with its value replaced, comment kept."""
+    m = _KEY_LINE.match(line.rstrip("\n"))
+    assert m is not None
+    rest = m["rest"]
+    comment = ""
+    hash_at = rest.find(" #")
+    if hash_at >= 0:
+        comment = rest[hash_at:].lstrip(" ")
+        # keep the comment's column when the new value fits before it
+        column = len(m["indent"]) + len(m["key"]) + 2 + hash_at
+    head = f"{m['indent']}{m['key']}: {value}"
+    if comment:
+        head = head.ljust(max(column, len(head) + 1)) + comment
+    return head + ("\n" if line.endswith("\n") else "")
 
 
 _SECTIONS = ("data", "preprocess", "model", "loss", "train", "eval")

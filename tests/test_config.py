@@ -123,8 +123,6 @@ def test_bad_params_name_the_key(path, value, message):
         "model.imagenet_weights",
         "data.synth",
         "profile",
-        "profiles",
-        "profiles.cpu",
     ],
 )
 def test_a_missing_key_is_named(path):
@@ -215,15 +213,6 @@ def test_reads_are_recorded_with_their_dotted_keys():
     assert recorded_reads() == []
 
 
-def test_bad_profile_override_is_named():
-    raw = _with("profiles.tiny", {"train.epochs": "x"})
-    with pytest.raises(ParamsError, match=r"profile tiny.*train\.epochs: expected int"):
-        params_from_dict(raw)
-    raw = _with("profiles.tiny", {"bogus.x": 1})
-    with pytest.raises(ParamsError, match=r"profiles\.tiny\.bogus\.x: unknown section"):
-        params_from_dict(raw)
-
-
 def test_missing_file_and_bad_yaml(tmp_path):
     with pytest.raises(ParamsError, match="cannot read"):
         load_params(tmp_path / "none.yaml")
@@ -284,12 +273,17 @@ def test_launch_keys_are_left_out_of_the_digest():
             base, train=dataclasses.replace(base.train, **{key: value})
         )
         assert other.digest() == base.digest(), key
-    raw = _with(
-        "profiles.paper", {**RAW["profiles"]["paper"], "train.nproc_per_node": 8}
+    keys = ["train", "train.nproc_per_node", "model.nz_feat"]
+    nproc = dataclasses.replace(
+        base, train=dataclasses.replace(base.train, nproc_per_node=8)
     )
-    assert params_from_dict(raw).digest() == base.digest()
+    assert nproc.digest(keys) == base.digest(keys)
     lr = dataclasses.replace(base, train=dataclasses.replace(base.train, lr=0.5))
     assert lr.digest() != base.digest()
+    assert lr.digest(keys) != base.digest(keys)
+    assert lr.digest(["eval", "model.nz_feat"]) == base.digest(
+        ["eval", "model.nz_feat"]
+    )
 
 
 @pytest.mark.parametrize(

@@ -33,7 +33,7 @@ DATA_ROOTS = ("data", "models", "reports", "seeds")  # deps there are data, not 
 # wdir: ..). A stage of the second is named as DVC names it, "seeds/dvc.yaml:train@x".
 PIPELINES = ("dvc.yaml", "seeds/dvc.yaml")
 # load_params reads these for every stage (the profile and its overrides).
-ALWAYS_READ = ("profile", "profiles")
+ALWAYS_READ: tuple[str, ...] = ()  # no key is read by every stage
 
 
 class Stage(NamedTuple):
@@ -337,11 +337,11 @@ def deps_problems(stage: Stage, root: Path = ROOT) -> list[str]:
 
 
 def leaf_keys(raw: Mapping[str, Any], prefix: str = "") -> set[str]:
-    """Dotted leaf keys of a params mapping; ``profiles`` is one leaf (its overrides)."""
+    """Dotted leaf keys of a params mapping."""
     out: set[str] = set()
     for k, v in raw.items():
         key = f"{prefix}{k}"
-        if isinstance(v, Mapping) and v and key != "profiles":
+        if isinstance(v, Mapping) and v:
             out |= leaf_keys(v, key + ".")
         else:
             out.add(key)
@@ -383,7 +383,7 @@ def compare_params(
         runs: stage name -> (its entries interpolated, in template order; the keys
             it read).
         keys: every leaf key of the params file (see :func:`leaf_keys`).
-        always_read: keys every stage reads (``profile``, ``profiles``).
+        always_read: keys every stage reads (none in this project).
 
     Returns:
         A :class:`ParamsMismatch`, false when the list is exact.
@@ -594,7 +594,7 @@ def test_foreach_expansion_over_lists_mappings_and_params(tmp_path):
 
 
 KEYS = {
-    "profile", "profiles", "train.lr", "train.epochs", "eval.k",
+    "profile", "train.lr", "train.epochs", "eval.k",
     "settings.a.x", "settings.a.y", "settings.b.x", "settings.b.y",
 }  # fmt: skip
 
@@ -607,13 +607,13 @@ def _runs(template, reads):
 
 
 def test_compare_params_exact_list_passes():
-    template = ["profile", "profiles", "train", "settings.${key}.x"]
+    template = ["train", "settings.${key}.x"]
     runs = _runs(template, {"a": ["train.lr", "settings.a.x"], "b": ["train.epochs"]})
     assert not compare_params(template, runs, KEYS)
 
 
 def test_compare_params_reports_undeclared_and_unread():
-    template = ["profile", "profiles", "train.lr", "eval"]
+    template = ["train.lr", "eval"]
     runs = _runs(template, {"a": ["train.lr", "train.epochs"], "b": ["settings.b.x"]})
     got = compare_params(template, runs, KEYS)
     assert got.undeclared == {"s@a": ["train.epochs"], "s@b": ["settings.b.x"]}
@@ -622,7 +622,7 @@ def test_compare_params_reports_undeclared_and_unread():
 
 
 def test_compare_params_a_section_with_unread_keys_is_over_declared():
-    template = ["profile", "profiles", "train", "settings.${key}"]
+    template = ["train", "settings.${key}"]
     runs = _runs(template, {"a": ["train.lr", "settings.a.x"], "b": ["settings.b.x"]})
     got = compare_params(template, runs, KEYS)
     assert got.undeclared == {} and got.unread == []
@@ -633,13 +633,16 @@ def test_compare_params_a_section_with_unread_keys_is_over_declared():
 
 
 def test_compare_params_reading_a_table_reads_all_of_it():
-    template = ["profile", "profiles", "settings.${key}.x"]
+    template = ["settings.${key}.x"]
     got = compare_params(template, _runs(template, {"a": ["settings"]}), KEYS)
     assert got.undeclared == {"s@a": ["settings"]}
-    template = ["profile", "profiles", "settings"]
+    template = ["settings"]
     assert not compare_params(template, _runs(template, {"a": ["settings"]}), KEYS)
 
 
-def test_compare_params_profile_keys_are_always_read():
+def test_compare_params_no_key_is_read_by_every_stage():
+    # presets are written into params.yaml: no stage reads `profile` unless it says so
     got = compare_params(["train.lr"], _runs(["train.lr"], {"a": ["train.lr"]}), KEYS)
-    assert got.undeclared == {"s@a": ["profile", "profiles"]}
+    assert not got
+    got = compare_params(["train.lr"], _runs(["train.lr"], {"a": ["profile"]}), KEYS)
+    assert got.undeclared == {"s@a": ["profile"]}

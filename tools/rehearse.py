@@ -38,11 +38,13 @@ from pathlib import Path
 
 import yaml
 
+from pipeline.config import PRESETS_FILE, load_presets, preset_values
 from pipeline.data.fixtures import QUIRKS, write_fixtures
 from pipeline.scalars import flat_numbers
 
 REPO = Path(__file__).resolve().parents[1]
 BIN = Path(sys.executable).parent
+PRESETS = REPO / PRESETS_FILE
 SUBSET = ("cub_n1", "auto4_n4")  # the CI subset: CUB, and 4 Pascal3D+ classes 3 -> 4
 REAL = "real data"  # what the tables' "Ours on" column says for a real-data row
 
@@ -101,28 +103,33 @@ def rehearsal_params(
     steps: int,
     batch: int,
 ) -> dict:
-    """``params.yaml`` (a parsed dict) for the rehearsal: the ``paper`` profile with
-    ``data.real`` at the fixture and the short schedule as profile overrides.
+    """``params.yaml`` (a parsed dict) for the rehearsal: the ``paper`` preset applied,
+    ``data.real`` at the fixture, and the short schedule written into its sections.
 
     Args:
-        raw: the repository's params.yaml.
+        raw: the repository's params.yaml (any preset applied: this applies ``paper``).
         data_real: the ``data.real`` section (``FixturePaths.data_real()``).
         settings: the settings to keep (None: all).
         epochs, steps, batch: ``train.epochs``, ``train.max_steps_per_epoch``,
             ``train.batch_size``.
     """
     raw = json.loads(json.dumps(raw))  # a deep copy of plain data
+    for dotted, value in preset_values(load_presets(PRESETS), "paper").items():
+        node = raw
+        *parents, leaf = dotted.split(".")
+        for part in parents:
+            node = node[part]
+        node[leaf] = value
     raw["profile"] = "paper"
     raw["data"]["real"] = {**raw["data"]["real"], **data_real}
-    raw["profiles"]["paper"] = {
-        **raw["profiles"]["paper"],
-        "train.epochs": epochs,
-        "train.max_steps_per_epoch": steps,
-        "train.batch_size": batch,
-        "train.num_workers": 0,
-        "train.artifacts_every_epochs": 1,
-        "eval.latency_repeats": 2,
+    raw["train"] |= {
+        "epochs": epochs,
+        "max_steps_per_epoch": steps,
+        "batch_size": batch,
+        "num_workers": 0,
+        "artifacts_every_epochs": 1,
     }
+    raw["eval"]["latency_repeats"] = 2
     if settings is not None:
         unknown = sorted(set(settings) - set(raw["settings"]))
         if unknown:
