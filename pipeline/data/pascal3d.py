@@ -92,6 +92,7 @@ import math
 import os
 from collections.abc import Iterable
 from dataclasses import dataclass
+from enum import Enum
 from pathlib import Path
 from typing import Any, NamedTuple
 
@@ -227,8 +228,21 @@ def _is_test(stem: str, stems: set[str] | None) -> bool:
     return hashlib.sha1(stem.encode()).digest()[0] < 128
 
 
-def _keypoints(obj: Any) -> tuple[list[list[float]], int] | None:
-    """Anchors -> ([u, v, visible] continuous, number visible), None without anchors."""
+class _Keypoints(NamedTuple):
+    """The anchors of one object.
+
+    Attributes:
+        points: ``[u, v, visible]`` per anchor with a location, continuous source
+            pixels, ``visible`` 1.0 or 0.0.
+        n_visible: the number of visible anchors (``status`` 1).
+    """
+
+    points: list[list[float]]
+    n_visible: int
+
+
+def _keypoints(obj: Any) -> _Keypoints | None:
+    """Anchors -> :class:`_Keypoints`, None without anchors."""
     if not has_field(obj, "anchors"):
         return None
     anchors = obj.anchors
@@ -250,7 +264,7 @@ def _keypoints(obj: Any) -> tuple[list[list[float]], int] | None:
         )
         n_vis += int(vis)
         kps.append([float(loc[0]) - 0.5, float(loc[1]) - 0.5, float(vis)])
-    return kps, n_vis
+    return _Keypoints(kps, n_vis)
 
 
 def _flag(obj: Any, name: str, file: Any, record: Any) -> bool:
@@ -299,6 +313,18 @@ _VIEWPOINT_DEFAULTS = (
 )
 
 
+class _Drop(Enum):
+    """Why the importer's own filters drop an annotated object (module docstring);
+    the value is the reason's key in ``meta.json["dropped"]``."""
+
+    NO_VIEWPOINT = "no_viewpoint"
+    VIEWPOINT_DISTANCE_ZERO = "viewpoint_distance_zero"
+    COARSE_VIEWPOINT_ONLY = "coarse_viewpoint_only"
+    BBOX_OUTSIDE_IMAGE = "bbox_outside_image"
+    TRUNCATED_OCCLUDED_DIFFICULT = "truncated_occluded_difficult"
+    FEW_KEYPOINTS = "few_keypoints"
+
+
 class _Object(NamedTuple):
     """One annotated object, checked (viewpoint, box, CAD index, flags, anchors)."""
 
@@ -308,7 +334,7 @@ class _Object(NamedTuple):
     truncated: bool
     occluded: bool
     difficult: bool
-    keypoints: tuple[list[list[float]], int] | None  # see _keypoints
+    keypoints: _Keypoints | None  # None without anchors
     repairs: tuple[str, ...] = ()  # box repairs (repair_box)
 
 
@@ -342,7 +368,7 @@ def _present(vp: Any, key: str) -> bool:
     return has_field(vp, key) and np.asarray(getattr(vp, key)).size > 0
 
 
-def _viewpoint(vp: Any, mat: Path, label: str) -> float | str:
+def _viewpoint(vp: Any, mat: Path, label: str) -> float | _Drop:
     """The camera distance of a fine viewpoint, or the reason it has none.
 
     The release marks an object annotated with coarse angles only by
@@ -352,23 +378,23 @@ def _viewpoint(vp: Any, mat: Path, label: str) -> float | str:
     ``distance == 0`` is skipped); a struct with neither is a missing field.
 
     Returns:
-        distance (non-zero), or ``no_viewpoint``, ``viewpoint_distance_zero`` or
-        ``coarse_viewpoint_only``.
+        distance (non-zero), or ``_Drop.NO_VIEWPOINT``,
+        ``VIEWPOINT_DISTANCE_ZERO`` or ``COARSE_VIEWPOINT_ONLY``.
     """
     if not getattr(vp, "_fieldnames", None):
-        return "no_viewpoint"
+        return _Drop.NO_VIEWPOINT
     fine = ("azimuth", "elevation", "distance")
     missing = [k for k in fine if not _present(vp, k)]
     if missing:
         if _present(vp, "azimuth_coarse"):
-            return "coarse_viewpoint_only"
+            return _Drop.COARSE_VIEWPOINT_ONLY
         raise DataError(
             mat, label, f"viewpoint.{missing[0]}", "missing field", "missing_field"
         )
     d = as_float(
         vp.distance, mat, label, "viewpoint.distance", reason="nonfinite_camera"
     )
-    return "viewpoint_distance_zero" if d == 0 else d
+    return _Drop.VIEWPOINT_DISTANCE_ZERO if d == 0 else d
 
 
 # A repaired box must keep this much of its annotated area inside the image.
@@ -420,18 +446,18 @@ def repair_box(
 
 def _parse_object(
     obj: Any, mat: Path, label: str, rw: int, rh: int, n_cad: int
-) -> _Object | str:
+) -> _Object | _Drop:
     """One annotated object -> an :class:`_Object`, or the reason it is dropped
     (no camera: :func:`_viewpoint`; a box outside the image: :func:`repair_box`)."""
     d = _viewpoint(get_field(obj, "viewpoint", mat, label), mat, label)
-    if isinstance(d, str):
+    if isinstance(d, _Drop):
         return d
     camera = _read_camera(obj.viewpoint, d, mat, label)
     bb = get_field(obj, "bbox", mat, label)
     bb = as_array(bb, (4,), mat, label, "bbox", reason="bad_bbox")
     box, repairs = repair_box(bb, rw, rh)
     if box is None:
-        return "bbox_outside_image"
+        return _Drop.BBOX_OUTSIDE_IMAGE
     box = check_bbox(box, rw, rh, mat, label)
     cad = get_field(obj, "cad_index", mat, label)
     cad = int(as_float(cad, mat, label, "cad_index"))
@@ -542,8 +568,8 @@ def _import_record(
             o = _parse_object(
                 obj, mat, label, record.width, record.height, source.n_cad
             )
-            if isinstance(o, str):
-                writer.drop(o)
+            if isinstance(o, _Drop):
+                writer.drop(o.value)
                 continue
             if not img_checked:
                 mode = _check_image(img_path, mat, label, record.width, record.height)
@@ -576,12 +602,14 @@ def _add_object(
     """Split an accepted object, apply the official filters, add it."""
     is_test = source.src == "pascal" and _is_test(img_path.stem, source.test_stems)
     if (o.truncated or o.occluded or o.difficult) and (is_test or source.clean_train):
-        writer.drop("truncated_occluded_difficult")
+        writer.drop(_Drop.TRUNCATED_OCCLUDED_DIFFICULT.value)
         return
-    kps = o.keypoints[0] if o.keypoints is not None and o.keypoints[0] else None
-    if kps is not None and o.keypoints[1] < source.min_visible_keypoints:
-        writer.drop("few_keypoints")
-        return
+    kps = None
+    if o.keypoints is not None and o.keypoints.points:
+        if o.keypoints.n_visible < source.min_visible_keypoints:
+            writer.drop(_Drop.FEW_KEYPOINTS.value)
+            return
+        kps = o.keypoints.points
     for repair in o.repairs:
         writer.quirk(repair)
     row = SourceRow(

@@ -18,13 +18,15 @@ from __future__ import annotations
 import re
 from collections import defaultdict
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
 from pipeline.data.errors import DataError
 from pipeline.data.masks.reader import (
+    ManifestRow,
     MaskReader,
     ReadContext,
     row_bbox,
@@ -42,22 +44,64 @@ from pipeline.data.matlab import (
 )
 
 
+class CmrPolygon(NamedTuple):
+    """One object of a CMR file; its polygons are checked when used
+    (:func:`_cmr_polygons`).
+
+    Attributes:
+        label: ``segmentations(k)`` (1-based k), the record that errors name.
+        rec_id: ``voc_rec_id``, the 1-based object index of the VOC record, or None.
+        poly_x: ``poly_x`` as read: a vector, or a cell of vectors (several parts).
+        poly_y: ``poly_y`` likewise.
+    """
+
+    label: str
+    rec_id: int | None
+    poly_x: Any
+    poly_y: Any
+
+
+@dataclass(frozen=True)
+class CmrTable:
+    """A parsed CMR ``<class>.mat``.
+
+    Attributes:
+        path: the file.
+        images: ``{voc_image_id: [CmrPolygon]}``, in file order.
+    """
+
+    path: Path
+    images: dict[str, list[CmrPolygon]]
+
+
+class _RawEntry(NamedTuple):
+    """One ``segmentations`` entry as read, before its fields are checked."""
+
+    label: str
+    voc_image_id: Any
+    voc_rec_id: Any
+    poly_x: Any
+    poly_y: Any
+
+
 class CmrReader(MaskReader):
     """``cmr``: CMR's ``<class>.mat`` polygons, filled at the image size."""
 
     def __init__(self, folder: Path, ctx: ReadContext) -> None:
         super().__init__(folder, ctx)
-        self._tables: dict[str, dict | None] = {}
+        self._tables: dict[str, CmrTable | None] = {}
 
-    def __call__(self, r: Any, miss: Callable[[str], None]) -> np.ndarray | None:
+    def __call__(
+        self, r: ManifestRow, miss: Callable[[str], None]
+    ) -> np.ndarray | None:
         table = self._table(r)
         if table is None:
             miss("no_cmr_file")
             return None
-        entries = table["images"].get(Path(r.image).stem, [])
+        entries = table.images.get(Path(r.image).stem, [])
         k = _p3d_object_index(r)
-        if k is not None and any(e[1] is not None for e in entries):
-            entries = [e for e in entries if e[1] == k]
+        if k is not None and any(e.rec_id is not None for e in entries):
+            entries = [e for e in entries if e.rec_id == k]
             how = "rec_id"
         else:
             how = "image"  # the official rule: every polygon of the image
@@ -67,8 +111,10 @@ class CmrReader(MaskReader):
         self.stats[f"cmr_by_{how}"] += 1
         w, h = row_size(r)
         insts = [
-            rasterize_polygons(_cmr_polygons(px, py, table["path"], label), h, w)
-            for label, _, px, py in entries
+            rasterize_polygons(
+                _cmr_polygons(e.poly_x, e.poly_y, table.path, e.label), h, w
+            )
+            for e in entries
         ]
         best = contained_instance(insts, row_bbox(r))
         if best is None:
@@ -76,7 +122,7 @@ class CmrReader(MaskReader):
             return None
         return insts[best]
 
-    def _table(self, r: Any) -> dict | None:
+    def _table(self, r: ManifestRow) -> CmrTable | None:
         """The parsed ``<class>.mat`` of the object's class, None without one."""
         if r.category not in self._tables:
             path = self.folder / f"{r.category}.mat"
@@ -87,9 +133,9 @@ class CmrReader(MaskReader):
         return self._tables[r.category]
 
 
-def _read_cmr(path: Path, record: Any) -> dict:
-    """CMR ``<class>.mat`` -> ``{"path", "images": {voc_image_id: [(label, rec_id,
-    poly_x, poly_y)]}}`` (polygons checked later, when used).
+def _read_cmr(path: Path, record: Any) -> CmrTable:
+    """CMR ``<class>.mat`` -> its :class:`CmrTable` (polygons checked later, when
+    used).
 
     ``segmentations`` is read either as one struct of per-object arrays (the layout
     the official ``preprocess_VOC_cmr_masks.py`` indexes) or as a struct array.
@@ -100,7 +146,7 @@ def _read_cmr(path: Path, record: Any) -> dict:
     except DataError as e:
         raise with_record(e, record) from None
     items = as_struct_list(segs)
-    rows: list[tuple[str, Any, Any, Any, Any]] = []
+    rows: list[_RawEntry] = []
     if len(items) == 1 and not isinstance(
         get_field(items[0], "voc_image_id", path, record, "segmentations."), str
     ):
@@ -119,19 +165,19 @@ def _read_cmr(path: Path, record: Any) -> dict:
             else [None] * n
         )
         for k in range(n):
-            rows.append((f"segmentations({k + 1})", ids[k], recs[k],
-                         cols["poly_x"][k], cols["poly_y"][k]))  # fmt: skip
+            rows.append(_RawEntry(f"segmentations({k + 1})", ids[k], recs[k],
+                                  cols["poly_x"][k], cols["poly_y"][k]))  # fmt: skip
     else:
         for k, s in enumerate(items):
             label = f"segmentations({k + 1})"
-            rows.append((
+            rows.append(_RawEntry(
                 label,
                 get_field(s, "voc_image_id", path, label),
                 s.voc_rec_id if has_field(s, "voc_rec_id") else None,
                 get_field(s, "poly_x", path, label),
                 get_field(s, "poly_y", path, label),
             ))  # fmt: skip
-    images: dict[str, list] = defaultdict(list)
+    images: dict[str, list[CmrPolygon]] = defaultdict(list)
     for label, image_id, rec, px, py in rows:
         if not isinstance(image_id, str) or not image_id:
             raise DataError(
@@ -145,8 +191,8 @@ def _read_cmr(path: Path, record: Any) -> dict:
             rec = None
         if rec is not None:
             rec = int(as_float(rec, path, label, "voc_rec_id"))
-        images[image_id].append((label, rec, px, py))
-    return {"path": path, "images": dict(images)}
+        images[image_id].append(CmrPolygon(label, rec, px, py))
+    return CmrTable(path, dict(images))
 
 
 def _entries(value: Any, n: int, path: Path, record: Any, field: str) -> list:
@@ -239,7 +285,7 @@ def rasterize_polygons(
     return np.asarray(im) > 0
 
 
-def _p3d_object_index(r) -> int | None:
+def _p3d_object_index(r: ManifestRow) -> int | None:
     """The 1-based Pascal3D+ object index of a PASCAL-image row, None otherwise.
 
     Our Pascal3D+ ids are ``<class>_pascal_<image stem>_<k>`` with k the index in the

@@ -33,7 +33,7 @@ from pipeline.data.errors import BadRecords, DataError, read_json
 from pipeline.data.images import write_mask
 from pipeline.data.manifest import read_manifest
 from pipeline.data.masks.formats import MASK_FORMATS, check_mask_folder, open_reader
-from pipeline.data.masks.reader import MaskReader, ReadContext
+from pipeline.data.masks.reader import ManifestRow, MaskReader, ReadContext
 from pipeline.data.schema import FORMAT_VERSION
 
 if TYPE_CHECKING:
@@ -279,14 +279,16 @@ def _check_own_input(
     return fmt, masks_dir
 
 
-def _read_collection(collection_dir: Path, bad: BadRecords) -> tuple[list, ReadContext]:
+def _read_collection(
+    collection_dir: Path, bad: BadRecords
+) -> tuple[list[ManifestRow], ReadContext]:
     """The manifest's rows (first of each id; a repeated id is a bad record) and
     what the readers need to know about the collection."""
     man_path = collection_dir / "manifest.parquet"
     df = read_manifest(man_path)
     keypoints = load_keypoints(collection_dir)
     seen: set[str] = set()
-    rows = []
+    rows: list[ManifestRow] = []
     for r in df.itertuples(index=False):
         if r.id in seen:
             bad(DataError(man_path, repr(r.id), "id", "duplicate id", "duplicate_id"))
@@ -303,7 +305,7 @@ def _read_collection(collection_dir: Path, bad: BadRecords) -> tuple[list, ReadC
 
 
 def _import_object(
-    r: Any,
+    r: ManifestRow,
     gt: list[tuple[str, MaskReader]],
     own: list[tuple[str, MaskReader]],
     gt_only: bool,
@@ -337,7 +339,9 @@ def _import_object(
 
 
 def _first_mask(
-    r: Any, readers: list[tuple[str, MaskReader]], missed: dict[str, Counter[str]]
+    r: ManifestRow,
+    readers: list[tuple[str, MaskReader]],
+    missed: dict[str, Counter[str]],
 ) -> tuple[str | None, np.ndarray | None, str | None]:
     """(input name, (H, W) bool mask, None) of the first input with a non-empty
     mask, else (None, None, the last input's miss reason); misses are counted."""

@@ -21,6 +21,7 @@ from __future__ import annotations
 import os
 from collections import defaultdict
 from collections.abc import Callable, Mapping
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -28,7 +29,13 @@ import numpy as np
 
 from pipeline.data.errors import DataError, read_json
 from pipeline.data.manifest import resolve_image
-from pipeline.data.masks.reader import MaskReader, ReadContext, row_bbox, row_size
+from pipeline.data.masks.reader import (
+    ManifestRow,
+    MaskReader,
+    ReadContext,
+    row_bbox,
+    row_size,
+)
 from pipeline.data.masks.rules import choose_instance
 from pipeline.data.rle import decode_rle
 
@@ -70,6 +77,26 @@ COCO_TO_PASCAL = {
 }
 
 
+@dataclass(frozen=True)
+class ResultEntry:
+    """One scored instance of a results file, normalised across the two formats.
+
+    Attributes:
+        image: its image string (``coco_rle``: as written; ``detectron2``: the
+            mapping's path of its ``image_id``).
+        category: its category name (once read: the collection category it maps to).
+        score: the detection score (1.0 when absent).
+        segmentation: the COCO RLE as written (decoded when an object needs it).
+        index: its index in the results file (the record that errors name).
+    """
+
+    image: str
+    category: str
+    score: float
+    segmentation: Any
+    index: int
+
+
 class _ResultsReader(MaskReader):
     """A results file of scored instances per image; :func:`choose_instance` picks."""
 
@@ -77,23 +104,24 @@ class _ResultsReader(MaskReader):
         super().__init__(folder, ctx)
         self.path, entries = self._load(self.folder, ctx.mapping)
         index = _ImageIndex(ctx.collection_dir, ctx.images)
-        self.results: dict[str, list[dict]] = defaultdict(list)
+        self.results: dict[str, list[ResultEntry]] = defaultdict(list)
         for e in entries:
-            im = index(e["image"])
-            cat = _map_category(e["category"], ctx.category_map, ctx.categories)
-            if im is None or cat is None or e["score"] < ctx.score_threshold:
+            im = index(e.image)
+            cat = _map_category(e.category, ctx.category_map, ctx.categories)
+            if im is None or cat is None or e.score < ctx.score_threshold:
                 continue
-            e["category"] = cat
-            self.results[im].append(e)
+            self.results[im].append(replace(e, category=cat))
         self._image: str | None = None
         self._decoded: dict[int, np.ndarray] = {}
 
     @staticmethod
-    def _load(folder: Path, mapping: Any) -> tuple[Path, list[dict]]:
-        """(results file, ``[{"image", "category", "score", "segmentation", "_i"}]``)."""
+    def _load(folder: Path, mapping: Any) -> tuple[Path, list[ResultEntry]]:
+        """(results file, its entries)."""
         raise NotImplementedError
 
-    def __call__(self, r: Any, miss: Callable[[str], None]) -> np.ndarray | None:
+    def __call__(
+        self, r: ManifestRow, miss: Callable[[str], None]
+    ) -> np.ndarray | None:
         if r.image != self._image:
             self._image, self._decoded = r.image, {}
         mask = choose_instance(
@@ -103,26 +131,26 @@ class _ResultsReader(MaskReader):
             miss("no_instance")
         return mask
 
-    def _candidates(self, r: Any) -> list[np.ndarray]:
+    def _candidates(self, r: ManifestRow) -> list[np.ndarray]:
         """Decoded instances of the object's image and category (decoded once)."""
         size = row_size(r)
         out = []
         for e in self.results.get(r.image, ()):
-            if e["category"] != r.category:
+            if e.category != r.category:
                 continue
-            if e["_i"] not in self._decoded:
-                m = decode_rle(e["segmentation"], self.path, e["_i"])
+            if e.index not in self._decoded:
+                m = decode_rle(e.segmentation, self.path, e.index)
                 if (m.shape[1], m.shape[0]) != size:
                     raise DataError(
                         self.path,
-                        e["_i"],
+                        e.index,
                         "segmentation.size",
                         f"mask is {m.shape[1]}x{m.shape[0]} (WxH) but image {r.image!r} "
                         f"of object {r.id!r} is {size[0]}x{size[1]}",
                         reason="mask_size_mismatch",
                     )
-                self._decoded[e["_i"]] = m
-            out.append(self._decoded[e["_i"]])
+                self._decoded[e.index] = m
+            out.append(self._decoded[e.index])
         return out
 
 
@@ -130,7 +158,7 @@ class CocoRleReader(_ResultsReader):
     """``coco_rle``: ``instances.json``, images and categories by name."""
 
     @staticmethod
-    def _load(folder: Path, mapping: Any) -> tuple[Path, list[dict]]:
+    def _load(folder: Path, mapping: Any) -> tuple[Path, list[ResultEntry]]:
         return _load_coco_rle(folder)
 
 
@@ -138,23 +166,23 @@ class Detectron2Reader(_ResultsReader):
     """``detectron2``: COCO results with integer ids, resolved through ``mapping``."""
 
     @staticmethod
-    def _load(folder: Path, mapping: Any) -> tuple[Path, list[dict]]:
+    def _load(folder: Path, mapping: Any) -> tuple[Path, list[ResultEntry]]:
         return _load_detectron2(folder, mapping)
 
 
-def _instance(e: Mapping, image: Any, category: Any, i: int) -> dict:
-    """One normalised results entry (``_i``: its index in the file)."""
-    return {
-        "image": str(image),
-        "category": str(category),
-        "score": float(e.get("score", 1.0)),
-        "segmentation": e["segmentation"],
-        "_i": i,
-    }
+def _instance(e: Mapping, image: Any, category: Any, i: int) -> ResultEntry:
+    """The entry of the ``i``-th result ``e`` of a file, its image and category."""
+    return ResultEntry(
+        image=str(image),
+        category=str(category),
+        score=float(e.get("score", 1.0)),
+        segmentation=e["segmentation"],
+        index=i,
+    )
 
 
-def _load_coco_rle(folder: Path) -> tuple[Path, list[dict]]:
-    """``instances.json`` -> (path, ``[{"image", "category", "score", "segmentation", "_i"}]``)."""
+def _load_coco_rle(folder: Path) -> tuple[Path, list[ResultEntry]]:
+    """``instances.json`` -> (path, its entries)."""
     path = folder / "instances.json"
     raw = read_json(path, "instances")
     if not isinstance(raw, list):
@@ -174,8 +202,9 @@ def _load_coco_rle(folder: Path) -> tuple[Path, list[dict]]:
     return path, out
 
 
-def _load_detectron2(folder: Path, mapping: Any) -> tuple[Path, list[dict]]:
-    """detectron2 / COCO results with integer ids -> (path, normalised entries)."""
+def _load_detectron2(folder: Path, mapping: Any) -> tuple[Path, list[ResultEntry]]:
+    """detectron2 / COCO results with integer ids -> (path, the entries of the
+    mapped categories)."""
     path = _detectron2_file(folder)
     raw = read_json(path, "results")
     images, cats = _read_mapping(mapping, path)

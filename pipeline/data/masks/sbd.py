@@ -20,6 +20,7 @@ import numpy as np
 from pipeline.data.errors import DataError
 from pipeline.data.images import read_mask
 from pipeline.data.masks.reader import (
+    ManifestRow,
     MaskReader,
     ReadContext,
     row_bbox,
@@ -40,7 +41,9 @@ class SbdReader(MaskReader):
         self._image: str | None = None
         self._seg: tuple[np.ndarray, np.ndarray] | None = None
 
-    def __call__(self, r: Any, miss: Callable[[str], None]) -> np.ndarray | None:
+    def __call__(
+        self, r: ManifestRow, miss: Callable[[str], None]
+    ) -> np.ndarray | None:
         cid = voc_class_id(r, self.folder)
         if r.truncated or r.occluded or r.difficult:
             miss("sbd_not_clean")  # official: clean PASCAL objects only, as VOC
@@ -55,7 +58,7 @@ class SbdReader(MaskReader):
             return None
         return insts[best]
 
-    def _instances(self, r: Any, cid: int) -> list[np.ndarray] | None:
+    def _instances(self, r: ManifestRow, cid: int) -> list[np.ndarray] | None:
         """The object's image's instances of VOC class ``cid``; None without a file."""
         stem = Path(r.image).stem
         if self.inst is None:  # official preprocessed layout masks_hariharan/<cid>/

@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 
 from pipeline.data.errors import DataError
-from pipeline.data.masks.reader import MaskReader, row_bbox, row_size
+from pipeline.data.masks.reader import ManifestRow, MaskReader, row_bbox, row_size
 from pipeline.data.masks.rules import voc_object_mask
 
 # PASCAL VOC class indices (SegmentationClass palette index).
@@ -46,7 +46,9 @@ VOC_CLASSES = (
 class VocReader(MaskReader):
     """``voc``: VOC2012 ``SegmentationObject`` + ``SegmentationClass`` palette PNGs."""
 
-    def __call__(self, r: Any, miss: Callable[[str], None]) -> np.ndarray | None:
+    def __call__(
+        self, r: ManifestRow, miss: Callable[[str], None]
+    ) -> np.ndarray | None:
         cid = voc_class_id(r, self.folder)
         if r.truncated or r.occluded or r.difficult:
             miss("voc_not_clean")
@@ -65,7 +67,7 @@ class VocReader(MaskReader):
         return m
 
 
-def voc_class_id(r, folder: Path) -> int:
+def voc_class_id(r: ManifestRow, folder: Path) -> int:
     if r.category not in VOC_CLASSES[1:]:
         raise DataError(
             folder,
