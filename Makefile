@@ -11,8 +11,8 @@ HOST ?= 127.0.0.1
 
 # The bytecode of the installed packages is written once, here, by compileall on every
 # core: pip's own --compile is serial, and leaving it to first use fails where
-# PYTHONDONTWRITEBYTECODE is set (as on this machine), where every stage process then
-# compiles torch, mlflow and dvc from source again (11 s of a 20 s tiny train stage).
+# PYTHONDONTWRITEBYTECODE is set (as in many container images): there every stage process
+# would compile torch, mlflow and dvc from source again (docs/performance.md).
 # torch's test helpers are skipped: one of them is Python 3.12 syntax.
 $(STAMP): requirements.lock pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
