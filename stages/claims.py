@@ -21,7 +21,8 @@ from pipeline.tables import (
     to_markdown,
 )
 from stages.common import REPORTS, SEEDS, params_or_exit, run_paths
-from stages.tracking import log_input_data, stage_run
+from stages.tracking.dvc_outputs import log_input_data
+from stages.tracking.runs import stage_run
 
 TABLES = SEEDS / "tables"
 

@@ -31,7 +31,8 @@ from pipeline.settings import (
     uses_imagenet,
 )
 from stages.common import DATA, params_or_exit, run_paths
-from stages.tracking import log_input_data, stage_run
+from stages.tracking.dvc_outputs import log_input_data
+from stages.tracking.runs import stage_run
 
 
 def main(name: str) -> None:

@@ -16,7 +16,9 @@ from pipeline.tables import (
 )
 from pipeline.tables.specs import TABLES as SPECS
 from stages.common import REPORTS, params_or_exit
-from stages.tracking import describe_experiments, log_input_data, stage_run
+from stages.tracking.describe import describe_experiments
+from stages.tracking.dvc_outputs import log_input_data
+from stages.tracking.runs import stage_run
 
 METRICS, TABLES = REPORTS / "metrics", REPORTS / "tables"
 

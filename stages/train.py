@@ -32,7 +32,8 @@ from pipeline.settings import (
 from pipeline.train import fit
 from stages.common import DATA, params_or_exit, run_paths
 from stages.launch import exit_with_launcher, is_main_rank, relaunch, wants_torchrun
-from stages.tracking import log_checkpoint, log_input_data, stage_run
+from stages.tracking.dvc_outputs import log_checkpoint, log_input_data
+from stages.tracking.runs import stage_run
 
 
 def main(name: str) -> None:

@@ -54,7 +54,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Self
 
-from stages import tracking
+from stages.tracking.describe import KIND, KIND_TAG, NOTE_TAG
+from stages.tracking.store import artifact_root, sqlite_path, tracking_uri
 
 HOST = "127.0.0.1"
 CHROMIUM_NAMES = ("chromium", "chromium-browser")
@@ -158,7 +159,7 @@ class MlflowServer:
             cmd += ["--serve-artifacts"]
             cmd += ["--artifacts-destination", self.artifacts_destination]
         else:
-            root = tracking.artifact_root(self.tracking_uri)
+            root = artifact_root(self.tracking_uri)
             if root:
                 cmd += ["--default-artifact-root", root]
         env = dict(os.environ, MLFLOW_SERVER_ENABLE_JOB_EXECUTION="false")
@@ -249,8 +250,8 @@ def list_store(base: str) -> dict[str, dict]:
         out[exp["name"]] = {
             "id": exp["experiment_id"],
             "runs": sorted(names),
-            "description": tags.get(tracking.NOTE_TAG, ""),
-            "kind": tags.get(tracking.KIND_TAG, ""),
+            "description": tags.get(NOTE_TAG, ""),
+            "kind": tags.get(KIND_TAG, ""),
         }
     return out
 
@@ -308,10 +309,10 @@ def check_first_screen(
             report["home"][e] = {"shown": bool(line) and text in home}
             if line and not report["home"][e]["shown"]:
                 problems.append(f"home page: description of {e!r} not shown")
-        if store[e].get("kind") != tracking.KIND:
+        if store[e].get("kind") != KIND:
             problems.append(
-                f"experiment {e!r}: {tracking.KIND_TAG} is "
-                f"{store[e].get('kind') or 'unset'!r}, not {tracking.KIND!r}"
+                f"experiment {e!r}: {KIND_TAG} is "
+                f"{store[e].get('kind') or 'unset'!r}, not {KIND!r}"
             )
     for e in present:
         dom = chromium.dom(experiment_url(base, store[e]["id"]))
@@ -520,13 +521,13 @@ def _raise_exit(signum, frame):  # SIGTERM -> SystemExit, so the server is kille
 
 def main(argv: list[str] | None = None) -> int:
     a = _args(argv)
-    uri = a.tracking_uri or tracking.tracking_uri()
+    uri = a.tracking_uri or tracking_uri()
     chromium = None
     try:
         if not a.no_browser:
             chromium = Chromium(find_chromium(), window=a.window_size)
         expected = parse_expect(a.expect) if a.expect else expected_from_params()
-        db = tracking.sqlite_path(uri)
+        db = sqlite_path(uri)
         if db is not None and not db.exists():
             raise CheckError(
                 f"no MLflow store at {db}: run the pipeline first (dvc repro)"

@@ -1,4 +1,4 @@
-"""stages/launch.py (the torchrun relaunch) and rank-0-only tracking (stages/tracking.py).
+"""stages/launch.py (the torchrun relaunch) and rank-0-only tracking (stages/tracking/runs.py).
 
 Guards against a multi-process train stage that relaunches itself forever (inside
 torchrun), ignores the rendezvous settings for several nodes, lets the env var set
@@ -9,7 +9,8 @@ import sys
 
 import pytest
 
-from stages import launch, tracking
+from stages import launch
+from stages.tracking import runs, store
 
 
 @pytest.fixture
@@ -73,17 +74,17 @@ def test_only_rank_0_opens_a_run(no_torchrun, tmp_path):
     mlflow = pytest.importorskip("mlflow")
     mp.setenv("MLFLOW_TRACKING_URI", f"sqlite:///{tmp_path / 'mlflow.db'}")
     mp.setenv("RANK", "1")
-    assert not tracking.is_main_process() and not launch.is_main_rank()
-    with tracking.stage_run("t_rank", "cub_n1", "train@cub_n1", "abc") as m:
+    assert not runs.is_main_process() and not launch.is_main_rank()
+    with runs.stage_run("t_rank", "cub_n1", "train@cub_n1", "abc") as m:
         m.log_params({"a": 1})
         m.log_metrics({"loss": 1.0}, step=0)
         m.log_artifact("no/such/file")
     assert not (tmp_path / "mlflow.db").exists()  # the store was never opened
     mp.setenv("RANK", "0")
-    assert tracking.is_main_process() and launch.is_main_rank()
-    with tracking.stage_run("t_rank", "cub_n1", "train@cub_n1", "abc") as m:
+    assert runs.is_main_process() and launch.is_main_rank()
+    with runs.stage_run("t_rank", "cub_n1", "train@cub_n1", "abc") as m:
         m.log_metric("loss", 1.0)
-    client = mlflow.MlflowClient(tracking.tracking_uri())
+    client = mlflow.MlflowClient(store.tracking_uri())
     exp = client.get_experiment_by_name("t_rank")
     assert len(client.search_runs([exp.experiment_id])) == 1
     mlflow.set_tracking_uri(None)

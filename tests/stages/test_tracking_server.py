@@ -19,7 +19,7 @@ from pathlib import Path
 
 import pytest
 
-from stages import tracking
+from stages.tracking import describe, dvc_outputs, provenance, runs
 from tools.ui_check import HOST, MlflowServer
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -80,22 +80,24 @@ def _workspace(root: Path) -> Path:
 
 def _log_setting() -> str:
     """What train@cub_n1 and evaluate@cub_n1 log (stages/train.py, evaluate.py)."""
-    with tracking.stage_run(
+    with runs.stage_run(
         "table3", "cub_n1", "train@cub_n1", DIGEST, setting="cub_n1"
     ) as m:
         m.log_params({"train.lr": 1e-4, "setting.meanshapes": 1})
-        tracking.log_input_data(m, Path("data/preprocessed/cub-gt"), "train")
+        dvc_outputs.log_input_data(m, Path("data/preprocessed/cub-gt"), "train")
         for step in range(3):
             m.log_metrics({"loss": 1.0 / (step + 1)}, step=step)
         m.log_artifact("meanshape_0.obj", artifact_path="training")
-        tracking.log_checkpoint(m, Path("models/cub_n1/checkpoint.pt"), "train@cub_n1")
+        dvc_outputs.log_checkpoint(
+            m, Path("models/cub_n1/checkpoint.pt"), "train@cub_n1"
+        )
         run_id = m.active_run().info.run_id
-    with tracking.stage_run(
+    with runs.stage_run(
         "table3", "cub_n1", "evaluate@cub_n1", DIGEST, reuse_setting="cub_n1"
     ) as m:
         m.log_metrics({"test.mask_iou_pred_cam": 0.7})
         m.log_artifact("cub_n1.json", artifact_path="evaluation")
-        tracking.log_input_data(m, Path("data/source/cub"), "eval")
+        dvc_outputs.log_input_data(m, Path("data/source/cub"), "eval")
         assert m.active_run().info.run_id == run_id  # evaluate reopened train's run
     return run_id
 
@@ -171,13 +173,13 @@ def test_setting_run_arrives_as_in_the_embedded_store(
         "training/meanshape_0.obj",
     ]
     assert got["tags"]["mcmr.dvc_exp_name"] == "exp-server"
-    assert got["tags"]["mlflow.source.git.commit"] == tracking.git_commit()
+    assert got["tags"]["mlflow.source.git.commit"] == provenance.git_commit()
     assert got["tags"]["mcmr.checkpoint_md5"] == got["pointer"]["md5"]
     assert [d[0] for d in got["datasets"]] == [
         "data/preprocessed/cub-gt",
         "data/source/cub",
     ]
-    assert got["experiment_tags"][tracking.KIND_TAG] == tracking.KIND
+    assert got["experiment_tags"][describe.KIND_TAG] == describe.KIND
     # the artifacts went through the server into its destination, none stayed local
     stored = sorted(p.name for p in served.rglob("*") if p.is_file())
     assert stored == ["checkpoint.json", "cub_n1.json", "meanshape_0.obj"]
@@ -213,7 +215,7 @@ def test_tables_stage_against_the_server(server, store_env, tmp_path, monkeypatc
     assert "tables/table3_cub.md" in arts and "README.md" in arts
     (inp,) = run.inputs.dataset_inputs
     assert inp.dataset.name == "reports/metrics"
-    note = client.get_experiment_by_name("table3").tags[tracking.NOTE_TAG]
+    note = client.get_experiment_by_name("table3").tags[describe.NOTE_TAG]
     assert note.startswith("Paper table table3_cub: Mask IoU")  # the spec's caption
     assert "- `cub_n1`: Table 3" in note  # the setting's description in params.yaml
 

@@ -11,7 +11,7 @@ import shutil
 
 import pytest
 
-from stages import tracking
+from stages.tracking import describe, runs
 from tools import ui_check
 
 EXPECTED = {"table3": ["cub_n1", "cub_n14"], "table4": ["aerocar_n1", "aerocar_n2"]}
@@ -30,16 +30,16 @@ def store(tmp_path_factory):
         mp.delenv("MLFLOW_RUN_ID", raising=False)
         for exp, names in EXPECTED.items():
             for name in names:
-                with tracking.stage_run(
+                with runs.stage_run(
                     exp, name, f"train@{name}", "0123abcd", setting=name
                 ) as m:
                     m.log_params({"setting": name})
                     m.log_metric("loss", 0.5, step=0)
-                with tracking.stage_run(
+                with runs.stage_run(
                     exp, name, f"evaluate@{name}", "0123abcd", reuse_setting=name
                 ) as m:
                     m.log_metric("mask_iou_pred_cam", 0.6)
-        tracking.describe_experiments(CAPTIONS, {"cub_n1": "one meanshape"})
+        describe.describe_experiments(CAPTIONS, {"cub_n1": "one meanshape"})
         import mlflow
 
         mlflow.set_tracking_uri(None)
@@ -91,7 +91,7 @@ STORE = {
         "id": "1",
         "runs": ["cub_n1"],
         "description": "Paper table table3_cub: Mask IoU & more.\n\nRows ...",
-        "kind": tracking.KIND,
+        "kind": describe.KIND,
     }
 }
 RUNS_DOM = '<div><a href="#/experiments/1/runs/x"><span>cub_n1</span></a></div>'
