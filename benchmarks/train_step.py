@@ -39,10 +39,11 @@ import torchvision
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from pipeline.config import load_params
+from pipeline.determinism import deterministic_flags, set_deterministic_env
 from pipeline.geometry.quaternion import quaternion_from_euler
 from pipeline.losses import MCMRCriterion
 from pipeline.model.mcmr import MCMR
-from pipeline.train import build_optimizer, deterministic_flags, set_deterministic_env
+from pipeline.train import build_optimizer
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -17,8 +17,8 @@ DataLoader generator from ``(seed, epoch)`` (and the rank), and datasets with
 start and ``(seed, e)``. Checkpoints are written atomically at every epoch end, so a
 run killed at any point and resumed ends with bit-identical weights (CPU,
 ``train.deterministic`` true or "strict", same thread count; on CUDA only "strict"
-promises it, see :func:`deterministic_flags`). A NaN/inf loss raises
-:class:`pipeline.losses.NonFiniteLossError`; the last good checkpoint stays.
+promises it, see :func:`pipeline.determinism.deterministic_flags`). A NaN/inf loss
+raises :class:`pipeline.losses.NonFiniteLossError`; the last good checkpoint stays.
 
 Distributed: under ``torchrun`` (``WORLD_SIZE > 1``) the process group is initialised
 from the environment (NCCL on CUDA, gloo on CPU) with ``train.dist_timeout_s`` as
@@ -28,26 +28,23 @@ of W ranks computes what one process computes on that batch: every world size
 draws the epoch's order from the same DistributedSampler permutation (rank r takes
 every W-th sample, so the ranks' batches of a step together are the one-process
 batch), the symmetry trick's flips are drawn for the global batch, and BatchNorm
-uses the global batch's statistics (SyncBatchNorm on CUDA; on CPU, which
-SyncBatchNorm does not support, :class:`_AllReduceBatchNorm`). Dropout masks are
-each rank's own draws, so with dropout the runs agree in distribution only.
-Validation is shared out over the ranks; rank 0 alone writes the checkpoint,
-history and artifacts while the others wait at a barrier. All ranks resume from
-the checkpoint rank 0 wrote (``out_dir`` must be on a filesystem they all see).
+uses the global batch's statistics (see :mod:`pipeline.distributed`). Dropout
+masks are each rank's own draws, so with dropout the runs agree in distribution
+only. Validation is shared out over the ranks; rank 0 alone writes the checkpoint,
+history and artifacts (:mod:`pipeline.train_artifacts`) while the others wait at a
+barrier. All ranks resume from the checkpoint rank 0 wrote (``out_dir`` must be on
+a filesystem they all see).
 """
 
 from __future__ import annotations
 
 import csv
 import json
-import os
 import random
-import sys
 import time
-from collections.abc import Callable, Iterator, Mapping
-from contextlib import contextmanager, nullcontext
+from collections.abc import Callable, Mapping
+from contextlib import nullcontext
 from dataclasses import dataclass, field
-from datetime import timedelta
 from pathlib import Path
 from typing import Any, NamedTuple
 
@@ -66,13 +63,23 @@ from pipeline.checkpoint import (
     set_rng_state,
 )
 from pipeline.config import LossParams, LossWeights, ModelParams, Setting, TrainParams
+from pipeline.determinism import deterministic_flags, set_deterministic_env
+from pipeline.distributed import (
+    barrier,
+    global_batchnorm,
+    per_rank_batch,
+    process_group,
+    rank_device,
+    rank_info,
+    wrap_ddp,
+)
 from pipeline.geometry.camera import project
 from pipeline.losses import MCMRCriterion, NonFiniteLossError, check_finite
-from pipeline.meshio import write_obj
 from pipeline.metrics.classification import classification_accuracy
 from pipeline.metrics.image import mask_iou
 from pipeline.model.mcmr import MCMR, MCMRConfig
 from pipeline.render import SoftRasterizer
+from pipeline.train_artifacts import write_artifacts
 
 CHECKPOINT_NAME = "checkpoint.pt"
 HISTORY_JSON = "history.json"
@@ -83,10 +90,7 @@ __all__ = [
     "NonFiniteLossError",
     "TrainResult",
     "build_optimizer",
-    "deterministic_flags",
-    "set_deterministic_algorithms",
     "fit",
-    "set_deterministic_env",
 ]
 
 
@@ -237,13 +241,6 @@ def _to_device(batch: Mapping[str, Any], device: torch.device) -> dict[str, Any]
     }
 
 
-def _dist_info() -> tuple[int, int, int]:
-    world = int(os.environ.get("WORLD_SIZE", "1"))
-    rank = int(os.environ.get("RANK", "0"))
-    local = int(os.environ.get("LOCAL_RANK", "0"))
-    return world, rank, local
-
-
 def _due(done: int, every: int, epochs: int) -> bool:
     """Whether ``done`` completed epochs call for an ``every``-epoch event (0: never)."""
     return every > 0 and (done % every == 0 or done == epochs)
@@ -273,17 +270,8 @@ def build_optimizer(
         {"params": others, "lr": lr},
         {"params": [shapes], "lr": lr * meanshape_lr_scale},
     ]
-    # fused: one kernel for all parameters (CPU and CUDA), ~4x faster than the loop
+    # fused: one kernel updates all parameters (CPU and CUDA), not a loop over them
     return torch.optim.Adam(groups, lr=lr, betas=(0.9, 0.999), fused=True)
-
-
-def _wrap(model: MCMR, world: int, device: torch.device) -> torch.nn.Module:
-    if world <= 1:
-        return model
-    from torch.nn.parallel import DistributedDataParallel as DDP
-
-    ids = [device.index] if device.type == "cuda" else None
-    return DDP(model, device_ids=ids)  # buffers broadcast from rank 0 each forward
 
 
 # ------------------------------------------------------------------------ fit
@@ -340,13 +328,13 @@ def fit(
     set_deterministic_env(tp.deterministic, device)  # before CUDA starts
     ctx = _run_context(device, Path(out_dir), log_metrics, log_artifact, progress)
     with (
-        _process_group(ctx, tp.dist_timeout_s),
+        process_group(ctx.world, ctx.device, tp.dist_timeout_s),
         deterministic_flags(tp.deterministic, ctx.device),
     ):
         if ctx.is_main:
             ctx.out_dir.mkdir(parents=True, exist_ok=True)
         schedule = _Schedule.of(setting, tp)
-        per_rank = _per_rank_batch(tp.batch_size, len(train_ds), ctx.world)
+        per_rank = per_rank_batch(tp.batch_size, len(train_ds), ctx.world)
         _seed_all(tp.seed)  # model initialisation
         cfg = _model_config(
             setting, model_params, image_size, schedule.start_level, model_overrides
@@ -376,153 +364,11 @@ def _run_context(
     progress: bool,
 ) -> _RunContext:
     """This rank's context; pins ``cuda:LOCAL_RANK`` under torchrun."""
-    world, rank, local_rank = _dist_info()
-    device = torch.device(device)
-    if device.type == "cuda" and world > 1 and local_rank >= torch.cuda.device_count():
-        raise ValueError(
-            f"local rank {local_rank} has no GPU: {torch.cuda.device_count()} visible; "
-            "train.nproc_per_node must not exceed the GPUs of a node"
-        )
-    if device.type == "cuda":
-        device = torch.device("cuda", local_rank if world > 1 else (device.index or 0))
-        torch.cuda.set_device(device)
+    world, rank, local_rank = rank_info()
+    device = rank_device(device, world, local_rank)
     return _RunContext(
         world, rank, device, out_dir, log_metrics, log_artifact, progress
     )
-
-
-@contextmanager
-def _process_group(ctx: _RunContext, timeout_s: float) -> Iterator[None]:
-    """Join the torchrun process group unless the caller did (then it stays theirs).
-
-    ``timeout_s`` (``train.dist_timeout_s``) is how long a collective waits for the
-    other ranks, e.g. while rank 0 alone writes the checkpoint and artifacts; past
-    it the job fails instead of hanging on a dead rank (NCCL's default is 10 min).
-    All ranks then meet at a barrier, so whatever rank 0 did before ``fit`` (the
-    stage clearing a stale ``out_dir``) is done before any rank reads a checkpoint.
-    """
-    if not timeout_s > 0:
-        raise ValueError(f"train.dist_timeout_s must be > 0, got {timeout_s}")
-    own_group = ctx.world > 1 and not dist.is_initialized()
-    if own_group:
-        cuda = ctx.device.type == "cuda"
-        dist.init_process_group(
-            "nccl" if cuda else "gloo",
-            timeout=timedelta(seconds=timeout_s),
-            device_id=ctx.device if cuda else None,
-        )
-    if ctx.world > 1:
-        dist.barrier()
-    try:
-        yield
-    finally:
-        if own_group:
-            dist.destroy_process_group()
-
-
-# CUBLAS_WORKSPACE_CONFIG for deterministic cuBLAS results (CUDA >= 10.2)
-CUBLAS_WORKSPACE = ":4096:8"
-
-
-def set_deterministic_env(mode: bool | str, device: str | torch.device) -> None:
-    """Set the environment that ``train.deterministic = mode`` needs on ``device``.
-
-    Only ``"strict"`` on CUDA needs one: ``CUBLAS_WORKSPACE_CONFIG``, which cuBLAS
-    reads once, when the process first uses it. Call this before the process's
-    first CUDA work (a stage's start); :func:`fit` calls it too, which is early
-    enough when nothing used CUDA before it.
-
-    Args:
-        mode: ``train.deterministic`` (false, true or "strict").
-        device: the training device.
-
-    Raises:
-        RuntimeError: ``"strict"`` on CUDA, the variable unset and CUDA already
-            initialised (cuBLAS may have started without it).
-    """
-    if mode != "strict" or torch.device(device).type != "cuda":
-        return
-    if "CUBLAS_WORKSPACE_CONFIG" in os.environ:
-        return
-    if torch.cuda.is_initialized():
-        raise RuntimeError(
-            "train.deterministic: strict on CUDA needs CUBLAS_WORKSPACE_CONFIG set "
-            "before the process first uses CUDA; call "
-            "pipeline.train.set_deterministic_env at the start, or run with "
-            f"CUBLAS_WORKSPACE_CONFIG={CUBLAS_WORKSPACE}"
-        )
-    os.environ["CUBLAS_WORKSPACE_CONFIG"] = CUBLAS_WORKSPACE
-
-
-@contextmanager
-def deterministic_flags(mode: bool | str, device: str | torch.device) -> Iterator[None]:
-    """The kernel flags of ``train.deterministic`` on ``device``; restored after.
-
-    - false: no flag (the RNGs are still seeded).
-    - true: on the CPU, deterministic algorithms (bit-exact weights for the same
-      thread count and machine); on CUDA nothing: seeded, not bit-exact. The
-      texture decoder's bilinear upsampling has no deterministic CUDA backward,
-      so forcing the slower deterministic ``scatter_add_`` / ``index_add_`` paths
-      of the renderer would buy nothing.
-    - "strict": deterministic algorithms required on every device (an op without
-      a deterministic kernel raises, on CUDA today the bilinear upsampling's
-      backward), deterministic cuDNN without autotuning.
-
-    Args:
-        mode: ``train.deterministic``.
-        device: the training device.
-    """
-    device = torch.device(device)
-    prev_det = torch.are_deterministic_algorithms_enabled()
-    prev_warn = torch.is_deterministic_algorithms_warn_only_enabled()
-    prev_cudnn = (torch.backends.cudnn.deterministic, torch.backends.cudnn.benchmark)
-    if mode == "strict":
-        set_deterministic_algorithms(True)
-        torch.backends.cudnn.deterministic, torch.backends.cudnn.benchmark = True, False
-    elif mode is True and device.type == "cpu":
-        set_deterministic_algorithms(True, warn_only=True)
-    try:
-        yield
-    finally:
-        set_deterministic_algorithms(prev_det, warn_only=prev_warn)
-        torch.backends.cudnn.deterministic, torch.backends.cudnn.benchmark = prev_cudnn
-
-
-def set_deterministic_algorithms(mode: bool, *, warn_only: bool = False) -> None:
-    """``torch.use_deterministic_algorithms`` for eager PyTorch, at a fraction of the
-    start-up cost.
-
-    The torch function imports ``torch._inductor`` (and with it all of
-    ``torch._dynamo``: 1.4 s of a stage process on the CI machine) only to copy the
-    flag into inductor's config, which ``torch.compile`` alone reads. Nothing in the
-    pipeline compiles, so outside a process that has imported inductor this sets
-    the same kernel flag directly; in one that has, it calls the torch function,
-    which sets both.
-    """
-    if "torch._inductor.config" in sys.modules:
-        torch.use_deterministic_algorithms(mode, warn_only=warn_only)
-    else:
-        torch._C._set_deterministic_algorithms(mode, warn_only=warn_only)
-
-
-def _per_rank_batch(batch_size: int, n_train: int, world: int) -> int:
-    """Each rank's batch: the global ``batch_size`` split evenly.
-
-    BatchNorm needs at least 2 samples per step; under DDP it normalises over the
-    global batch (SyncBatchNorm, :class:`_AllReduceBatchNorm`), so 1 per rank will do
-    (the paper's batch 16 on 2 nodes of 8 GPUs).
-    """
-    if batch_size % world:
-        raise ValueError(
-            f"train.batch_size {batch_size} not divisible by {world} ranks"
-        )
-    per_rank = min(batch_size // world, n_train // world)
-    if per_rank < 1 or per_rank * world < 2:
-        raise ValueError(
-            f"need at least 2 training samples per batch (BatchNorm) and 1 per rank; "
-            f"got {n_train} samples, batch {batch_size}, {world} ranks"
-        )
-    return per_rank
 
 
 def _model_config(
@@ -542,95 +388,10 @@ def _model_config(
 
 
 def _build_model(cfg: MCMRConfig, ctx: _RunContext) -> MCMR:
-    """The untrained model on ``ctx.device`` (SyncBatchNorm for CUDA DDP)."""
-    model = MCMR(cfg)
-    if ctx.world > 1 and ctx.device.type == "cuda":
-        model = torch.nn.SyncBatchNorm.convert_sync_batchnorm(model)
-    elif ctx.world > 1:
-        model = _all_reduce_batchnorm(model)
+    """The untrained model on ``ctx.device``, BatchNorm over the global batch."""
+    model = global_batchnorm(MCMR(cfg), ctx.world, ctx.device)
     model.to(ctx.device)
     return model
-
-
-class _AllReduceBatchNorm(torch.nn.modules.batchnorm._BatchNorm):
-    """BatchNorm over the global batch of all ranks, for DDP on CPU (gloo).
-
-    ``torch.nn.SyncBatchNorm`` runs on GPUs only. In training mode under a process
-    group this computes each channel's mean and (biased) variance over the union of
-    the ranks' batches, in two passes, through a differentiable all-reduce
-    (:class:`_AllReduceSum`): forward, backward and the running statistics equal one
-    process normalising the whole batch. Otherwise (eval mode, one process) it is a
-    plain BatchNorm. Same state dict keys.
-    """
-
-    def _check_input_dim(self, input: torch.Tensor) -> None:
-        if input.dim() < 2:
-            raise ValueError(f"expected (N, C, ...) input, got shape {input.shape}")
-
-    def forward(self, input: torch.Tensor) -> torch.Tensor:
-        if not (self.training and dist.is_initialized() and dist.get_world_size() > 1):
-            return super().forward(input)
-        all_reduce = _AllReduceSum.apply
-        self._check_input_dim(input)
-        c = input.shape[1]
-        dims = [0, *range(2, input.dim())]
-        shape = (1, c) + (1,) * (input.dim() - 2)
-        count = input.new_full((1,), float(input.numel() // c))
-        total = all_reduce(torch.cat([input.sum(dims), count]))  # (C + 1,)
-        n = total[-1].detach()
-        centred = input - (total[:-1] / n).view(shape)
-        var = all_reduce((centred * centred).sum(dims)) / n  # (C,) biased
-        if self.track_running_stats:
-            with torch.no_grad():
-                self.num_batches_tracked.add_(1)
-                m = self.momentum
-                if m is None:  # cumulative moving average, as BatchNorm
-                    m = 1.0 / float(self.num_batches_tracked)
-                self.running_mean.lerp_(total[:-1].detach() / n, m)
-                self.running_var.lerp_(var.detach() * n / (n - 1), m)
-        out = centred * torch.rsqrt(var + self.eps).view(shape)
-        if self.affine:
-            out = out * self.weight.view(shape) + self.bias.view(shape)
-        return out
-
-
-class _AllReduceSum(torch.autograd.Function):
-    """Sum over the ranks, differentiable: the gradient is summed over the ranks too
-    (each rank's loss depends on every rank's input through the sum)."""
-
-    @staticmethod
-    def forward(ctx, x: torch.Tensor) -> torch.Tensor:
-        x = x.clone()
-        dist.all_reduce(x)
-        return x
-
-    @staticmethod
-    def backward(ctx, grad: torch.Tensor) -> torch.Tensor:
-        grad = grad.clone()
-        dist.all_reduce(grad)
-        return grad
-
-
-def _all_reduce_batchnorm(module: torch.nn.Module) -> torch.nn.Module:
-    """``module`` with every BatchNorm replaced by :class:`_AllReduceBatchNorm`."""
-    out = module
-    if isinstance(module, torch.nn.modules.batchnorm._BatchNorm):
-        out = _AllReduceBatchNorm(
-            module.num_features,
-            module.eps,
-            module.momentum,
-            module.affine,
-            module.track_running_stats,
-        )
-        state = module.state_dict()
-        like = next((v for v in state.values() if v.is_floating_point()), None)
-        if like is not None:  # the same device and dtype as the replaced module
-            out.to(device=like.device, dtype=like.dtype)
-        out.load_state_dict(state)
-        out.train(module.training)
-    for name, child in module.named_children():
-        out.add_module(name, _all_reduce_batchnorm(child))
-    return out
 
 
 def _start(
@@ -701,12 +462,12 @@ def _train(
     into every checkpoint.
     """
     optimizer, step, history = start.optimizer, start.step, start.history
-    net = _wrap(model, ctx.world, ctx.device)
+    net = wrap_ddp(model, ctx.world, ctx.device)
     artifacts: list[Path] = []
     for epoch in range(start.epoch, tp.epochs):
         if schedule.subdivides(epoch, model.level):
             optimizer = _subdivide(model, schedule.end_level, tp)
-            net = _wrap(model, ctx.world, ctx.device)
+            net = wrap_ddp(model, ctx.world, ctx.device)
         loader = _epoch_loader(data, epoch, tp, ctx)
         metrics, step = _train_epoch(
             net, model, criterion, optimizer, loader, step, epoch, flip, tp, ctx
@@ -734,8 +495,7 @@ def _train(
             artifacts += _end_epoch(
                 model, criterion, optimizer, data, history, tp, params_dict, ctx
             )
-        if ctx.world > 1:
-            dist.barrier()
+        barrier(ctx.world)
     model.eval()
     return TrainResult(
         model=model,
@@ -886,7 +646,7 @@ def _end_epoch(
     if _due(done, tp.artifacts_every_epochs, tp.epochs):
         folder = ctx.out_dir / "artifacts" / f"epoch_{done:04d}"
         ds = data.val if data.val is not None else data.train
-        files = _write_artifacts(model, criterion.rasterizer, ds, folder, ctx.device)
+        files = write_artifacts(model, criterion.rasterizer, ds, folder, ctx.device)
         if ctx.log_artifact is not None:
             for f in files:
                 ctx.log_artifact(f)
@@ -997,71 +757,3 @@ def _validate(
         usage = torch.bincount(pick, minlength=n).float() / pick.numel()
         out.update({f"val/usage_{i}": float(u) for i, u in enumerate(usage)})
     return out
-
-
-@torch.no_grad()
-def _write_artifacts(
-    model: MCMR,
-    rasterizer: SoftRasterizer,
-    ds: Dataset,
-    folder: Path,
-    device: torch.device,
-) -> list[Path]:
-    """Meanshape meshes (.obj) and a render grid (.png) of the first 8 crops of ``ds``."""
-    folder.mkdir(parents=True, exist_ok=True)
-    files = []
-    for i, verts in enumerate(model.meanshapes):
-        files.append(write_obj(folder / f"meanshape_{i:02d}.obj", verts, model.faces))
-    k = min(len(ds), 8)
-    items = [ds[i] for i in range(k)]
-    image = torch.stack([it["image"] for it in items]).float().to(device)
-    mask = torch.stack([it["mask"] for it in items]).float().to(device)
-    cam = torch.stack([it["cam"] for it in items]).float().to(device)
-    was_training = model.training
-    model.eval()
-    pred = model(image)
-    model.train(was_training)
-    proj = project(pred.verts.float(), cam[:, :1], cam[:, 1:3], cam[:, 3:])
-    rendered = rasterizer(
-        proj, model.faces, None, pred.texture.float(), model.sphere_verts
-    )
-    rgb, alpha = rendered.rgb, rendered.alpha
-    size = image.shape[-1]
-    tex = torch.nn.functional.interpolate(
-        pred.texture.float(), size=(size, size), mode="bilinear"
-    )
-    rows = [
-        image,
-        mask.expand(-1, 3, -1, -1),
-        alpha.expand(-1, 3, -1, -1),
-        rgb.clamp(0, 1),
-        tex,
-    ]
-    # one row per crop: input, GT mask, silhouette, textured render, texture map
-    grid = torch.stack(rows, dim=0).transpose(0, 1).reshape(-1, 3, size, size)
-    png = folder / "renders.png"
-    _save_grid(grid.cpu(), png, ncol=len(rows))
-    files.append(png)
-    return files
-
-
-def _save_grid(tiles: torch.Tensor, path: Path, ncol: int, pad: int = 2) -> None:
-    """Tiles in rows of ``ncol`` on black, ``pad`` pixels apart, as one 8-bit PNG.
-
-    Args:
-        tiles: (K, 3, H, W) float in [0, 1] (clamped).
-        path: the PNG, written atomically.
-        ncol: tiles per row.
-        pad: pixels around and between the tiles.
-    """
-    from PIL import Image
-
-    k, _, h, w = tiles.shape
-    nrow = -(-k // ncol)
-    canvas = torch.zeros(3, nrow * (h + pad) + pad, ncol * (w + pad) + pad)
-    for i in range(k):
-        y, x = pad + (i // ncol) * (h + pad), pad + (i % ncol) * (w + pad)
-        canvas[:, y : y + h, x : x + w] = tiles[i]
-    rgb = canvas.mul(255).add_(0.5).clamp_(0, 255).to(torch.uint8).permute(1, 2, 0)
-    with atomic_file(path) as tmp:
-        Image.fromarray(rgb.numpy()).save(tmp, format="PNG")

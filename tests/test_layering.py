@@ -17,6 +17,8 @@ ALLOWED = {
     "atomic": set(),
     "scalars": set(),
     "meshio": set(),
+    "determinism": set(),
+    "distributed": set(),
     # the library layers
     "geometry": {"geometry"},
     "render": {"geometry", "render"},
@@ -27,9 +29,12 @@ ALLOWED = {
     "settings": {"atomic", "config", "settings"},
     "checkpoint": {"atomic", "config", "checkpoint"} | _CORE,
     # the application modules on top
-    "train": {"atomic", "checkpoint", "config", "data", "meshio", "scalars", "train"}
+    "train_artifacts": {"atomic", "meshio", "train_artifacts"} | _CORE,
+    "train": {"atomic", "checkpoint", "config", "data", "scalars", "train"}
+    | {"determinism", "distributed", "train_artifacts"}
     | _CORE,
     "evaluate": {"config", "data", "evaluate"} | _CORE,
+    "perf": {"perf"} | _CORE,
     "tables": {"config", "scalars", "settings", "tables"},
     "reports": {"atomic", "config", "reports", "settings", "tables"},
     "reconstruct": {"atomic", "checkpoint", "data", "meshio", "reconstruct"} | _CORE,
@@ -41,9 +46,11 @@ ALLOWED = {
 THIRD_PARTY = {
     "geometry": {"torch"},
     "render": {"torch"},
-    "atomic": set(),
+    "atomic": {"numpy"},  # write_npz: arrays with the same bytes every run
     "config": {"yaml"},
     "meshio": {"numpy", "torch"},
+    "determinism": {"torch"},
+    "distributed": {"torch"},
 }
 FORBIDDEN_EVERYWHERE = {"mlflow", "dvc"}
 

@@ -212,16 +212,16 @@ def test_meanshape_lr_scale_moves_meanshapes_faster():
 
 
 def _flag_calls(monkeypatch) -> list:
-    import pipeline.train as train_mod
+    import pipeline.determinism as det_mod
 
     calls = []
-    real = train_mod.set_deterministic_algorithms
+    real = det_mod.set_deterministic_algorithms
 
     def record(mode, *, warn_only=False):
         calls.append((mode, warn_only))
         real(mode, warn_only=warn_only)
 
-    monkeypatch.setattr(train_mod, "set_deterministic_algorithms", record)
+    monkeypatch.setattr(det_mod, "set_deterministic_algorithms", record)
     return calls
 
 
@@ -239,7 +239,7 @@ def test_deterministic_means_per_device(monkeypatch, mode, device, inside):
     # Guards against `deterministic: true` forcing the slower deterministic
     # scatter_add_/index_add_ paths on CUDA, where the texture decoder's
     # upsampling keeps runs apart anyway.
-    from pipeline.train import deterministic_flags
+    from pipeline.determinism import deterministic_flags
 
     calls = _flag_calls(monkeypatch)
     cudnn = torch.backends.cudnn
@@ -259,7 +259,7 @@ def test_deterministic_flag_as_torch_sets_it_without_importing_inductor(warn_onl
     # 1.4 s of every train stage) and against it differing from torch's own setter.
     code = f"""
 import sys, torch
-from pipeline.train import set_deterministic_algorithms as det
+from pipeline.determinism import set_deterministic_algorithms as det
 det(True, warn_only={warn_only})
 ours = (torch.are_deterministic_algorithms_enabled(),
         torch.is_deterministic_algorithms_warn_only_enabled())
@@ -287,12 +287,13 @@ def test_strict_cuda_sets_cublas_workspace_before_cuda_starts(monkeypatch, tmp_p
     # process where CUDA already ran gets a clear error.
     from dataclasses import replace
 
+    import pipeline.determinism as det_mod
     import pipeline.train as train_mod
     from tests.conftest import repo_params
 
     monkeypatch.delenv("CUBLAS_WORKSPACE_CONFIG", raising=False)
     monkeypatch.setattr(torch.cuda, "is_initialized", lambda: False)
-    train_mod.set_deterministic_env(True, "cuda")
+    det_mod.set_deterministic_env(True, "cuda")
     assert "CUBLAS_WORKSPACE_CONFIG" not in os.environ  # true on CUDA needs none
     seen = []
 
@@ -313,8 +314,8 @@ def test_strict_cuda_sets_cublas_workspace_before_cuda_starts(monkeypatch, tmp_p
     monkeypatch.delenv("CUBLAS_WORKSPACE_CONFIG")
     monkeypatch.setattr(torch.cuda, "is_initialized", lambda: True)
     with pytest.raises(RuntimeError, match="CUBLAS_WORKSPACE_CONFIG set before"):
-        train_mod.set_deterministic_env("strict", "cuda:1")
-    train_mod.set_deterministic_env("strict", "cpu")  # nothing to set on the CPU
+        det_mod.set_deterministic_env("strict", "cuda:1")
+    det_mod.set_deterministic_env("strict", "cpu")  # nothing to set on the CPU
 
 
 def test_cpu_training_is_bit_exact_for_the_same_thread_count(tmp_path):
@@ -332,10 +333,10 @@ def test_render_grid_png_matches_torchvision_save_image(tmp_path):
     import torchvision.utils
     from PIL import Image
 
-    from pipeline.train import _save_grid
+    from pipeline.train_artifacts import save_grid
 
     tiles = torch.rand(7, 3, 8, 6) * 1.2 - 0.1  # out of [0, 1] too: clamped
-    _save_grid(tiles, tmp_path / "ours.png", ncol=3)
+    save_grid(tiles, tmp_path / "ours.png", ncol=3)
     torchvision.utils.save_image(tiles, tmp_path / "ref.png", nrow=3, padding=2)
     ours, ref = (np.asarray(Image.open(tmp_path / f)) for f in ("ours.png", "ref.png"))
     assert ours.shape == ref.shape == (3 * 10 + 2, 3 * 8 + 2, 3)

@@ -1,5 +1,6 @@
-"""pipeline.train under several ranks: global-batch BatchNorm on CPU, the process
-group's timeout, the per-rank batch, and ranks that would resume from different epochs.
+"""pipeline.distributed and pipeline.train under several ranks: global-batch
+BatchNorm on CPU, the process group's timeout, the per-rank batch, and ranks that
+would resume from different epochs.
 
 Guards against CPU DDP normalising each rank's half batch on its own (the 2-rank run
 then trains something else than one process), a process group left at the default
@@ -19,7 +20,7 @@ import pytest
 import torch
 import torch.distributed as dist
 
-from pipeline import train
+from pipeline import distributed
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _train_worker import run
@@ -62,7 +63,7 @@ def _bn_rank(rank: int, port: int, out: Path) -> None:
     dist.init_process_group("gloo")
     results = []
     for x, w, bn in _bn_data():
-        bn = train._all_reduce_batchnorm(bn.double())
+        bn = distributed.all_reduce_batchnorm(bn.double())
         torch.manual_seed(0)
         with torch.no_grad():  # non-trivial affine parameters
             bn.weight.uniform_(0.5, 1.5)
@@ -105,23 +106,22 @@ def test_process_group_gets_the_timeout(monkeypatch, tmp_path):
     )
     monkeypatch.setattr(dist, "barrier", lambda: calls.update(barrier=True))
     monkeypatch.setattr(dist, "destroy_process_group", lambda: None)
-    ctx = train._RunContext(2, 1, torch.device("cpu"), tmp_path, None, None, False)
-    with train._process_group(ctx, 5400.0):
+    with distributed.process_group(2, torch.device("cpu"), 5400.0):
         pass
     assert calls["timeout"] == timedelta(seconds=5400)
     assert calls["b"] == "gloo" and calls["barrier"]
     with pytest.raises(ValueError, match="train.dist_timeout_s must be > 0"):
-        with train._process_group(ctx, 0.0):
+        with distributed.process_group(2, torch.device("cpu"), 0.0):
             pass
 
 
 def test_per_rank_batch_of_one_is_allowed_under_ddp():
-    assert train._per_rank_batch(16, 1000, 16) == 1  # 2 nodes x 8 GPUs, batch 16
-    assert train._per_rank_batch(16, 1000, 2) == 8
+    assert distributed.per_rank_batch(16, 1000, 16) == 1  # 2 nodes x 8 GPUs, batch 16
+    assert distributed.per_rank_batch(16, 1000, 2) == 8
     with pytest.raises(ValueError, match="at least 2 training samples per batch"):
-        train._per_rank_batch(1, 1000, 1)
+        distributed.per_rank_batch(1, 1000, 1)
     with pytest.raises(ValueError, match="not divisible by 3 ranks"):
-        train._per_rank_batch(16, 1000, 3)
+        distributed.per_rank_batch(16, 1000, 3)
 
 
 def _split_rank(rank: int, port: int, out: Path) -> None:
