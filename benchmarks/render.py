@@ -43,7 +43,7 @@ def _peak_mb(device, fn) -> float:
     of ``ru_maxrss``.
     """
     if device.type == "cuda":
-        from pipeline.evaluate import cuda_peak_bytes
+        from pipeline.perf import cuda_peak_bytes
 
         return cuda_peak_bytes(device, fn)[1] / 2**20
     rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss

@@ -12,16 +12,20 @@ Every stage output and every file a library function writes goes through here:
 
 from __future__ import annotations
 
+import io
 import json
 import logging
 import os
 import re
 import shutil
 import tempfile
+import zipfile
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
+
+import numpy as np
 
 logger = logging.getLogger(__name__)
 
@@ -179,3 +183,24 @@ def _jsonable(x: Any) -> Any:
     if hasattr(x, "tolist") and not isinstance(x, (str, bytes)):
         return _jsonable(x.tolist())  # numpy scalars and arrays, tensors
     return x
+
+
+_ZIP_DATE = (1980, 1, 1, 0, 0, 0)  # a fixed member timestamp: the same bytes every run
+
+
+def write_npz(path: str | os.PathLike, **arrays: np.ndarray) -> None:
+    """``np.savez_compressed`` with a fixed member timestamp (same bytes every run).
+
+    Args:
+        path: the ``.npz`` file (written in place: call it inside :func:`atomic_dir`).
+        arrays: ``{name: array}``, any shapes; stored sorted by name, no pickles.
+    """
+    with zipfile.ZipFile(path, "w", compression=zipfile.ZIP_DEFLATED) as zf:
+        for name in sorted(arrays):
+            info = zipfile.ZipInfo(name + ".npy", date_time=_ZIP_DATE)
+            info.compress_type = zipfile.ZIP_DEFLATED
+            buf = io.BytesIO()
+            np.lib.format.write_array(
+                buf, np.asanyarray(arrays[name]), allow_pickle=False
+            )
+            zf.writestr(info, buf.getvalue())

@@ -11,8 +11,6 @@ hole-fill voxelisation and by solid occupancy (winding number).
 
 from __future__ import annotations
 
-import resource
-import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -105,110 +103,6 @@ def forced_meanshape_ious(
         alpha = raster(project(forced[:, i], s, t, q), model.faces).alpha
         ious.append(mask_iou(alpha, mask, threshold))
     return torch.stack(ious, dim=1)
-
-
-def _peak_rss_gb() -> float:
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024**2
-
-
-def _forward_times_ms(
-    net: MCMR, x: torch.Tensor, device: torch.device, repeats: int
-) -> list[float]:
-    """Wall time in ms of each of ``repeats`` forward passes, after 3 warm-up runs."""
-    times = []
-    with torch.inference_mode():
-        for i in range(3 + repeats):
-            if device.type == "cuda":
-                torch.cuda.synchronize(device)
-            t0 = time.perf_counter()
-            net(x)
-            if device.type == "cuda":
-                torch.cuda.synchronize(device)
-            if i >= 3:
-                times.append((time.perf_counter() - t0) * 1000)
-    return times
-
-
-def cuda_peak_bytes(device: torch.device, fn: Callable[[], Any]) -> tuple[Any, int]:
-    """Run ``fn``; the peak CUDA memory it allocated on ``device`` beyond the start.
-
-    The peak statistic is reset first and what is allocated then (models and
-    tensors the caller still holds) is subtracted, so the figure is ``fn``'s own.
-
-    Args:
-        device: the CUDA device to measure (synchronised before and after).
-        fn: the work, e.g. building a network and running it.
-
-    Returns:
-        (what ``fn`` returned, peak allocated bytes above the baseline).
-    """
-    torch.cuda.synchronize(device)
-    torch.cuda.reset_peak_memory_stats(device)
-    baseline = torch.cuda.memory_allocated(device)
-    out = fn()
-    torch.cuda.synchronize(device)
-    return out, torch.cuda.max_memory_allocated(device) - baseline
-
-
-def measure_performance(
-    model: MCMR, device: torch.device, repeats: int, image_size: int = 256
-) -> dict[str, Any]:
-    """Parameters, peak memory and batch-1 latency (the paper's performance table).
-
-    The latency is of the network forward pass (encoder, heads, texture decoder) at
-    ``image_size`` px on ``device`` in eval mode, after 3 warm-up runs; an MCMR of the
-    same configuration at that input size is built for it (the weights do not change
-    the cost). Parameters are reported for that architecture, with and without the
-    unused ResNet fc (the official 20.10 M includes it). On CUDA the peak memory is
-    that network's own: its weights, input and forward activations, as allocated
-    memory above what was allocated before it was built (:func:`cuda_peak_bytes`), so
-    the trained model and the evaluation's tensors do not count. On the CPU it is the
-    peak RSS of the whole process.
-    """
-    cfg = model.config.to_dict()
-    cfg.update(image_size=image_size, imagenet_weights=None)
-
-    def build_and_time() -> tuple[MCMR, list[float]]:
-        net = MCMR(**cfg).to(device).eval()
-        x = torch.rand(1, 3, image_size, image_size, device=device)
-        return net, _forward_times_ms(net, x, device, repeats)
-
-    if device.type == "cuda":
-        (net, times), peak = cuda_peak_bytes(device, build_and_time)
-        mem = peak / 1024**3
-    else:
-        net, times = build_and_time()
-        mem = _peak_rss_gb()
-    params = sum(p.numel() for p in net.parameters())
-    fc = sum(
-        p.numel()
-        for n, p in net.named_parameters()
-        if n.startswith("encoder.resnet.fc.")
-    )
-    name = (
-        torch.cuda.get_device_name(device)
-        if device.type == "cuda"
-        else f"CPU ({torch.get_num_threads()} threads)"
-    )
-    return {
-        "params_m": params / 1e6,
-        "params_m_without_unused_fc": (params - fc) / 1e6,
-        "params_m_trained_model": sum(p.numel() for p in model.parameters()) / 1e6,
-        "peak_memory_gb": mem,
-        "latency_ms_mean": float(np.mean(times)),
-        "latency_ms_std": float(np.std(times)),
-        "device": name,
-        "protocol": (
-            f"batch 1, {image_size} px, network forward only, mean +- std of "
-            f"{repeats} runs after 3 warm-up; "
-            + (
-                "peak CUDA memory allocated by the network alone (weights, input, "
-                "activations; the trained model and kept outputs excluded)"
-                if device.type == "cuda"
-                else "peak process RSS (whole evaluation)"
-            )
-        ),
-    }
 
 
 class _Collected(NamedTuple):
@@ -526,7 +420,6 @@ def evaluate(
     params: EvalParams,
     device: str | torch.device = "cpu",
     batch_size: int = 16,
-    measure_perf: bool = True,
     progress: Callable | None = None,
 ) -> EvalResult:
     """Evaluate a trained model on the test split.
@@ -539,7 +432,6 @@ def evaluate(
         params: ``params.eval``.
         device: where to run.
         batch_size: evaluation batch.
-        measure_perf: add the performance numbers.
         progress: optional iterator wrapper (tqdm).
 
     Returns:
@@ -567,8 +459,6 @@ def evaluate(
     m.update(_selection_metrics(col, classes))
     m["pose"] = _pose_metrics(col)
     m.update(_fid_metrics(col, params, device))
-    if measure_perf:
-        m["perf"] = measure_performance(model, device, params.latency_repeats)
     figures = _figure_arrays(
         model, col.qual, params.qualitative_count, col.weights, col.cat
     )

@@ -42,6 +42,8 @@ from pipeline.config import DATASETS, MASK_SOURCES, Params, Setting
 
 ALIAS_FILE = "alias.json"
 OTHER_EXPERIMENT = "other"  # runs of a setting that no table shows
+# The run whose network the performance table measures (the `perf` stage, dvc.yaml).
+PERF_SETTING = "auto4_n4"
 
 
 @dataclass(frozen=True)

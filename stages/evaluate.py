@@ -13,11 +13,10 @@ import os
 import sys
 import time
 
-import numpy as np
 import torch
 from tqdm import tqdm
 
-from pipeline.atomic import atomic_dir, write_json
+from pipeline.atomic import atomic_dir, write_json, write_npz
 from pipeline.checkpoint import load_model
 from pipeline.data.loader import CropDataset
 from pipeline.evaluate import evaluate
@@ -72,9 +71,9 @@ def main(name: str) -> None:
     m["seed_group"], m["seed"] = seed_base(name, params), setting.seed
     m["pretrained_used"] = uses_imagenet(setting, params)
     m["percept_enabled"] = params.loss.vgg_weights is not None
-    m["eval_seconds"] = time.perf_counter() - t0
+    seconds = time.perf_counter() - t0  # to MLflow only: a wall-clock reading
     with atomic_dir(eval_dir) as tmp:
-        np.savez_compressed(tmp / "figures.npz", **result.figures)
+        write_npz(tmp / "figures.npz", **result.figures)
     write_json(metrics_path, m)
     # The train run is keyed by the digest it was trained with (an eval-only change keeps it).
     stamp = model_dir / "params_digest.txt"
@@ -88,11 +87,12 @@ def main(name: str) -> None:
         tags={"mcmr.setting": name},
     ) as mlflow:
         mlflow.log_metrics({f"test.{k}": v for k, v in flat_numbers(m).items()})
+        mlflow.log_metric("eval_seconds", seconds)
         mlflow.log_artifact(str(metrics_path), artifact_path="evaluation")
         log_input_data(mlflow, DATA / "source" / setting.dataset, "eval")
     print(
         f"evaluate@{name}: 3D IoU {m.get('iou3d_surface')}, mask IoU {m['mask_iou_pred_cam']:.3f} "
-        f"({m['eval_seconds']:.1f} s)"
+        f"({seconds:.1f} s)"
     )
 
 

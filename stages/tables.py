@@ -1,4 +1,7 @@
-"""Stage `tables`: every table of the paper from reports/metrics/*.json. Usage: python -m stages.tables"""
+"""Stage `tables`: every table of the paper from reports/metrics/*.json and reports/perf.json.
+
+Usage: python -m stages.tables
+"""
 
 from __future__ import annotations
 
@@ -21,6 +24,7 @@ from stages.tracking.dvc_outputs import log_input_data
 from stages.tracking.runs import stage_run
 
 METRICS, TABLES = REPORTS / "metrics", REPORTS / "tables"
+PERF = REPORTS / "perf.json"  # the perf stage's measurement
 
 
 def main() -> None:
@@ -30,7 +34,8 @@ def main() -> None:
         path = METRICS / f"{name}.json"
         if path.exists():
             metrics[name] = json.loads(path.read_text())
-    tables = build_tables(metrics, params)
+    perf = json.loads(PERF.read_text()) if PERF.exists() else None
+    tables = build_tables(metrics, params, perf)
     claims = summarize_claims(metrics)
     with atomic_dir(TABLES) as tmp:
         for t in [*tables, claims_table(claims)]:

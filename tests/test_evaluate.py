@@ -10,10 +10,9 @@ from pipeline.data.loader import CropDataset
 from pipeline.data.masks import import_masks
 from pipeline.data.preprocess import preprocess
 from pipeline.data.synth import generate
-from pipeline.evaluate import cuda_peak_bytes, evaluate, measure_performance
+from pipeline.evaluate import evaluate
 from pipeline.figures import meanshape_figure, qualitative_figure, weights_figure
 from pipeline.model import MCMR
-from tests._fake_cuda import GiB, fake_cuda_memory
 from tests.conftest import repo_params
 
 
@@ -48,7 +47,7 @@ def test_evaluate_reports_every_metric(test_split):
     params = dataclasses.replace(
         repo_params().eval, latency_repeats=1, qualitative_count=2
     )
-    res = evaluate(model, ds, test_split / "src", classes, params, measure_perf=False)
+    res = evaluate(model, ds, test_split / "src", classes, params)
     m = res.metrics
     for key in (
         "mask_iou_pred_cam",
@@ -77,9 +76,7 @@ def test_figures_are_pngs(test_split, tmp_path):
     ds = CropDataset(test_split / "pre", "test", classes)
     model = MCMR(num_meanshapes=2, image_size=64, texture_nf=4, deform_hidden=32)
     params = dataclasses.replace(repo_params().eval, qualitative_count=2)
-    figs = evaluate(
-        model, ds, test_split / "src", classes, params, measure_perf=False
-    ).figures
+    figs = evaluate(model, ds, test_split / "src", classes, params).figures
     for fn, name in ((meanshape_figure, "m.png"), (weights_figure, "w.png")):
         fn(figs, tmp_path / name, "test")
     qualitative_figure(figs, tmp_path / "q.png")
@@ -90,36 +87,12 @@ def test_figures_are_pngs(test_split, tmp_path):
         assert im.width > 100 and len(np.unique(np.asarray(im.convert("L")))) > 5, name
 
 
-def test_performance():
-    perf = measure_performance(
-        MCMR(num_meanshapes=1, image_size=64), torch.device("cpu"), 1, image_size=64
-    )
-    assert abs(perf["params_m"] - perf["params_m_without_unused_fc"] - 0.513) < 1e-3
-    assert perf["latency_ms_mean"] > 0 and "CPU" in perf["device"]
-
-
-def test_cuda_peak_is_the_networks_own_on_the_given_device(monkeypatch):
-    # Guards against the performance table's peak memory counting the trained
-    # model and the kept outputs (allocated before the reset), and against reading
-    # the default device's figures instead of the one measured.
-    calls, work = fake_cuda_memory(monkeypatch, extra=2 * GiB, held=5 * GiB)
-    dev = torch.device("cuda", 1)
-    out, peak = cuda_peak_bytes(dev, work)
-    assert out == "done" and peak == 2 * GiB  # not 7 GiB
-    names = [n for n, _ in calls]
-    assert names.index("reset_peak_memory_stats") < names.index("memory_allocated")
-    assert names[-2:] == ["synchronize", "max_memory_allocated"]
-    assert all(d == dev for _, d in calls), calls
-
-
 def test_evaluate_reports_the_best_mask_fit(test_split):
     classes = ["aeroplane", "car"]
     ds = CropDataset(test_split / "pre", "test", classes)
     model = MCMR(num_meanshapes=2, image_size=64, texture_nf=4, deform_hidden=32)
     params = dataclasses.replace(repo_params().eval, qualitative_count=1)
-    m = evaluate(
-        model, ds, test_split / "src", classes, params, measure_perf=False
-    ).metrics
+    m = evaluate(model, ds, test_split / "src", classes, params).metrics
     assert (
         0.5 <= m["cls_acc_mask_fit"] <= 1.0
     )  # majority mapping: at least the larger class
@@ -136,11 +109,7 @@ def test_evaluate_reports_the_best_mask_fit(test_split):
             model.selector.net[-1].bias.copy_(
                 torch.tensor([60.0, 0.0] if i == 0 else [0.0, 60.0])
             )
-        picks.append(
-            evaluate(
-                model, ds, test_split / "src", classes, params, measure_perf=False
-            ).metrics
-        )
+        picks.append(evaluate(model, ds, test_split / "src", classes, params).metrics)
     assert picks[0]["cls_acc_mask_fit"] == picks[1]["cls_acc_mask_fit"]
     assert picks[0]["selection_is_best_fit"] + picks[1][
         "selection_is_best_fit"
@@ -164,9 +133,7 @@ def test_evaluate_counts_predictions_crossing_the_voxel_margin(test_split):
     for radius in (0.3, 0.49):
         with torch.no_grad():
             model.meanshapes.copy_(radius * model.sphere_verts.expand(2, -1, -1))
-        found[radius] = evaluate(
-            model, ds, test_split / "src", classes, params, measure_perf=False
-        ).metrics
+        found[radius] = evaluate(model, ds, test_split / "src", classes, params).metrics
     inside, across = found[0.3], found[0.49]
     assert inside["iou3d_margin_crossings"] == 0
     assert inside["iou3d_margin_fraction"] == 0.0

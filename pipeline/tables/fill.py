@@ -5,10 +5,10 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass, field
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 from pipeline.config import DATASETS, LossWeights, Params
-from pipeline.settings import pretrained_twin
+from pipeline.settings import PERF_SETTING, pretrained_twin
 from pipeline.tables.specs import (
     AVG,
     DATASET_LABELS,
@@ -23,7 +23,6 @@ from pipeline.tables.specs import (
     PAPER_LOSS_WEIGHTS,
     PER_CLASS_NUM_3D,
     PERF_PAPER,
-    PERF_SETTINGS,
     TABLE1,
     TABLES,
     TableSpec,
@@ -239,13 +238,21 @@ def _class_source(
     return None, "class not trained"
 
 
-def build_tables(metrics: dict[str, dict], params: Params) -> list[FilledTable]:
-    """Every table of the paper, plus Table 1, the loss weights and performance."""
+def build_tables(
+    metrics: dict[str, dict], params: Params, perf: dict[str, Any] | None = None
+) -> list[FilledTable]:
+    """Every table of the paper, plus Table 1, the loss weights and performance.
+
+    Args:
+        metrics: ``{setting: reports/metrics/<setting>.json}``.
+        params: the params.
+        perf: the ``perf`` stage's measurement (``reports/perf.json``), or None.
+    """
     label = "synthetic benchmark" if params.data.source == "synthetic" else "real data"
     out = [_table1()]
     out += [build_table(t, metrics, params, label) for t in TABLES]
     out.append(_loss_table(params))
-    out.append(_perf_table(metrics, label))
+    out.append(_perf_table(metrics, perf, label))
     return out
 
 
@@ -295,7 +302,10 @@ def _loss_table(params: Params) -> FilledTable:
     )
 
 
-def _perf_table(metrics: dict[str, dict], label: str) -> FilledTable:
+def _perf_table(
+    metrics: dict[str, dict], perf: dict[str, Any] | None, label: str
+) -> FilledTable:
+    """The performance table: the paper's rows, then the ``perf`` stage's measurement."""
     header = [
         "Method",
         "Params (M)",
@@ -309,22 +319,23 @@ def _perf_table(metrics: dict[str, dict], label: str) -> FilledTable:
         for m, p, g, t in PERF_PAPER
     ]
     notes = []
-    for name in PERF_SETTINGS:
-        m = metrics.get(name)
-        if m and "perf" in m:
-            p = m["perf"]
-            rows.append(
-                [
-                    f"Ours (this implementation, {name})",
-                    f"{p['params_m']:.2f}",
-                    f"{p['peak_memory_gb']:.2f}",
-                    f"{p['latency_ms_mean']:.2f} +- {p['latency_ms_std']:.2f}",
-                    p.get("device", "?"),
-                    data_label([m], label),
-                ]
+    if perf is not None:
+        name = perf.get("setting", PERF_SETTING)
+        rows.append(
+            [
+                f"Ours (this implementation, {name})",
+                f"{perf['params_m']:.2f}",
+                f"{perf['peak_memory_gb']:.2f}",
+                f"{perf['latency_ms_mean']:.2f} +- {perf['latency_ms_std']:.2f}",
+                perf.get("device", "?"),
+                data_label([metrics[name]], label) if name in metrics else label,
+            ]
+        )
+        notes.append(perf.get("protocol", ""))
+        if perf.get("cpu"):
+            notes.append(
+                f"measured on {perf['cpu']}, {perf.get('threads', '?')} threads"
             )
-            notes.append(p.get("protocol", ""))
-            break
     else:
         rows.append(
             ["Ours (this implementation)", "not run", "not run", "not run", "-", "-"]

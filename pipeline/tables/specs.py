@@ -518,10 +518,6 @@ PAPER_LOSS_WEIGHTS = {
     ),
 }
 
-# Our runs whose measured size and speed the performance table shows: the first that
-# has them.
-PERF_SETTINGS = ("auto4_n4", "aerocar_n2", "cub_n1")
-
 
 class MeanshapeClaim(NamedTuple):
     """The paper's claim that N meanshapes beat 1 (Table 4), for one class group."""

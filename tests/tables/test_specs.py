@@ -3,7 +3,7 @@
 from pathlib import Path
 
 from pipeline.config import DATASETS, load_params
-from pipeline.settings import PAPER_TABLES, tables_of
+from pipeline.settings import PAPER_TABLES, PERF_SETTING, tables_of
 from pipeline.tables.specs import (
     AVG,
     DATASET_LABELS,
@@ -11,7 +11,6 @@ from pipeline.tables.specs import (
     MASK_PRED,
     MEANSHAPE_CLAIMS,
     PAPER_LOSS_WEIGHTS,
-    PERF_SETTINGS,
     SELECTION_CLAIMS,
     SUBDIVISION_CLAIM,
     TABLES,
@@ -46,7 +45,7 @@ def test_per_class_tables_end_with_the_average():
 
 def test_claims_and_performance_name_settings_of_params_yaml():
     settings = load_params(ROOT / "params.yaml").settings
-    named = [*PERF_SETTINGS, *(c.setting for c in SELECTION_CLAIMS), *SUBDIVISION_CLAIM]
+    named = [PERF_SETTING, *(c.setting for c in SELECTION_CLAIMS), *SUBDIVISION_CLAIM]
     named += [s for c in MEANSHAPE_CLAIMS for s in (c.one, c.many)]
     for name in named:
         assert name in settings and tables_of(name), name

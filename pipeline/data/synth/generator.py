@@ -50,10 +50,8 @@ sorted and ``meta.json`` has no timestamps. Output is written atomically
 
 from __future__ import annotations
 
-import io
 import json
 import math
-import zipfile
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -63,7 +61,7 @@ import torch.nn.functional as F
 from PIL import Image
 from tqdm import tqdm
 
-from pipeline.atomic import atomic_dir
+from pipeline.atomic import atomic_dir, write_npz
 from pipeline.config import SynthParams
 from pipeline.data import schema
 from pipeline.data.boxes import mask_bbox
@@ -86,7 +84,6 @@ from pipeline.render import rasterize_exact
 FAMILIES = ("p3d", "cub")
 PNG_COMPRESS_LEVEL = 1
 RENDER_BATCH = 12
-_ZIP_DATE = (1980, 1, 1, 0, 0, 0)
 _DISTRACTOR_CATEGORIES = ("person", "dog", "cat", "potted plant") + schema.P3D_CLASSES
 
 
@@ -462,19 +459,6 @@ def _blob(h: int, w: int, avoid, rng: np.random.Generator) -> np.ndarray | None:
 # ---------------------------------------------------------------------------- writing
 def _png(path: Path, array: np.ndarray) -> None:
     Image.fromarray(array).save(path, format="PNG", compress_level=PNG_COMPRESS_LEVEL)
-
-
-def write_npz(path: Path, **arrays: np.ndarray) -> None:
-    """``np.savez_compressed`` with a fixed member timestamp (same bytes every run)."""
-    with zipfile.ZipFile(path, "w", compression=zipfile.ZIP_DEFLATED) as zf:
-        for name in sorted(arrays):
-            info = zipfile.ZipInfo(name + ".npy", date_time=_ZIP_DATE)
-            info.compress_type = zipfile.ZIP_DEFLATED
-            buf = io.BytesIO()
-            np.lib.format.write_array(
-                buf, np.asanyarray(arrays[name]), allow_pickle=False
-            )
-            zf.writestr(info, buf.getvalue())
 
 
 def _generate(
