@@ -33,6 +33,9 @@ DATA = Path("data")
 MODELS = Path("models")
 REPORTS = Path("reports")
 SEEDS = Path("seeds")
+# Work in progress outside every DVC output (git-ignored): the train stages' checkpoints
+# to resume from, keyed by their inputs (stages/train.py).
+SCRATCH = Path(".scratch")
 TRACE_ENV = "MCMR_PARAMS_TRACE"
 _traced: list[Path] = []  # the trace file of this process, once armed
 

@@ -1,8 +1,13 @@
 """Stage `train@<setting>`: fit MCMR for one table row, tracked in MLflow.
 
 Usage: python -m stages.train <setting>    (e.g. aerocar_n2)
-Resumes from models/<setting>/checkpoint.pt (a seed replica: seeds/models/<name>/) when it
-was made with the same params.
+Trains in a scratch folder outside every DVC output, ``.scratch/train/<setting>/<key>/``,
+where ``<key>`` hashes the stage's inputs (the params it reads, :data:`TRAIN_PARAMS`, and
+the preprocessed data), and resumes from the checkpoint there after a crash. At the end
+the folder becomes ``models/<setting>/`` (a seed replica: ``seeds/models/<name>/``) in one
+rename, with ``mlflow_run.json`` naming the MLflow run (evaluate logs into it). The output
+is not ``persist``, so DVC's run cache stores it: undoing a params edit restores the
+earlier model instead of retraining.
 With ``train.nproc_per_node > 1`` (or ``MCMR_TORCHRUN_ARGS``) it relaunches itself
 under torchrun (stages/launch.py); then rank 0 alone writes the outputs and talks to
 MLflow, the other ranks only compute.
@@ -10,13 +15,16 @@ MLflow, the other ranks only compute.
 
 from __future__ import annotations
 
+import hashlib
+import os
 import shutil
 import sys
 from pathlib import Path
 
 import torch
 
-from pipeline.atomic import atomic_write_text, write_json
+from pipeline.atomic import atomic_dir, write_json
+from pipeline.config import flatten, values_of
 from pipeline.data.loader import CropDataset
 from pipeline.scalars import flat_numbers
 from pipeline.settings import (
@@ -30,10 +38,61 @@ from pipeline.settings import (
     write_alias,
 )
 from pipeline.train import fit
-from stages.common import DATA, params_or_exit, run_paths
+from stages.common import DATA, SCRATCH, params_or_exit, run_paths
 from stages.launch import exit_with_launcher, is_main_rank, relaunch, wants_torchrun
 from stages.tracking.dvc_outputs import log_checkpoint, log_input_data
 from stages.tracking.runs import stage_run
+
+# The params the train stage reads, as dvc.yaml lists them (``${key}`` = the setting,
+# ``${item.dataset}`` = its dataset; the seeds pipeline reads ``seeds.`` for ``settings.``);
+# tests check this list against both dvc.yaml files. Not the description: editing it
+# retrains nothing.
+TRAIN_PARAMS = (
+    "settings.${key}.dataset",
+    "settings.${key}.classes",
+    "settings.${key}.masks",
+    "settings.${key}.meanshapes",
+    "settings.${key}.subdivision",
+    "settings.${key}.pretrained",
+    "settings.${key}.twin",
+    "settings.${key}.seed",
+    "settings.${key}.replica_of",
+    "model.nz_feat",
+    "model.texture_size",
+    "model.deform_hidden",
+    "model.deform_dropout",
+    "model.pose_dropout",
+    "model.imagenet_weights",
+    "loss.${item.dataset}",
+    "loss.vgg_weights",
+    "loss.flip_predictions",
+    "train",
+    "preprocess.image_size",
+    "preprocess.jitter_factor",
+    "preprocess.flip_probability",
+)
+
+
+def train_params(name: str, dataset: str, replica: bool) -> list[str]:
+    """:data:`TRAIN_PARAMS` for one setting (or seed replica), resolved."""
+    table = "seeds" if replica else "settings"
+    return [
+        k.replace("settings.${key}", f"{table}.{name}").replace(
+            "${item.dataset}", dataset
+        )
+        for k in TRAIN_PARAMS
+    ]
+
+
+def folder_md5(folder: Path) -> str:
+    """md5 over a folder's relative file paths and contents (sorted)."""
+    h = hashlib.md5()
+    for f in sorted(p for p in folder.rglob("*") if p.is_file()):
+        h.update(f.relative_to(folder).as_posix().encode() + b"\0")
+        with f.open("rb") as fh:
+            for block in iter(lambda: fh.read(1 << 20), b""):
+                h.update(block)
+    return h.hexdigest()
 
 
 def main(name: str) -> None:
@@ -42,7 +101,9 @@ def main(name: str) -> None:
     replica = is_replica(name, params)
     paths = run_paths(name, replica)
     out, plots = paths.model, paths.plots
-    digest = params.digest()
+    # the params this stage reads (dvc.yaml), nothing else: tags the MLflow run
+    keys = train_params(name, setting.dataset, replica)
+    digest = params.digest(keys)
     nproc = params.train.nproc_per_node
     if wants_torchrun(nproc):
         relaunch("stages.train", [name], nproc)
@@ -52,21 +113,23 @@ def main(name: str) -> None:
     if twin is not None and not main_rank:
         return
     if twin is not None:
-        shutil.rmtree(out, ignore_errors=True)
-        write_alias(out, twin)
-        write_json(plots, [])
         tags = {"mcmr.setting": name, "mcmr.alias_of": twin}
         with stage_run(
             experiment_of(name), name, f"train@{name}", digest, tags=tags
         ) as mlflow:
             mlflow.log_params({"alias_of": twin, "pretrained_used": False})
+            with atomic_dir(out) as tmp:
+                write_alias(tmp, twin)
+                write_json(tmp / RUN_FILE, run_ref(mlflow))
+        write_json(plots, [])
         print(
             f"train@{name}: same run as {twin} (no ImageNet weights); nothing to train"
         )
         return
-    if main_rank:  # fit's barrier holds the other ranks until this is done
-        _prepare(out, digest)
     folder = DATA / "preprocessed" / mask_set(setting)
+    scratch = SCRATCH / "train" / name / f"{digest}-{folder_md5(folder)[:12]}"
+    if main_rank:  # fit's barrier holds the other ranks until this is done
+        _prepare(scratch)
     # a seed replica trains with train.seed + its seed index, logged under its base
     pp, tp = params.preprocess, params.train.for_seed(setting.seed)
     base = seed_base(name, params)
@@ -92,18 +155,16 @@ def main(name: str) -> None:
     with stage_run(
         experiment_of(base), name, f"train@{name}", digest, tags=tags
     ) as mlflow:
+        # the values dvc.lock records for this stage, under the same keys, then the
+        # setting's fields under setting-independent names (to compare across runs)
+        fields = params.to_dict()["seeds" if replica else "settings"][name]
         mlflow.log_params(
             {
-                **params.flat(),
-                **{
-                    f"setting.{k}": v
-                    for k, v in params.to_dict()["seeds" if replica else "settings"][
-                        name
-                    ].items()
-                },
+                **flatten(values_of(params.to_dict(), keys)),
+                **{f"setting.{k}": v for k, v in fields.items() if k != "description"},
                 "pretrained_used": uses_imagenet(setting, params),
                 "percept_enabled": params.loss.vgg_weights is not None,
-                "train.seed": tp.seed,  # the seed this run used (replicas: + index)
+                "seed_used": tp.seed,  # train.seed + the replica's seed index
             }
         )
         if main_rank:
@@ -117,7 +178,7 @@ def main(name: str) -> None:
             params.loss,
             tp,
             pp.image_size,
-            out,
+            scratch,
             log_metrics=lambda m, step: mlflow.log_metrics(
                 flat_numbers(m, keep_nan=True), step=step
             ),
@@ -126,10 +187,13 @@ def main(name: str) -> None:
             ),
             resume=True,
             device=device,
-            params_dict={"params": params.to_dict(), "setting": name},
+            # the values this stage ran with (its dvc.yaml params), nothing else
+            params_dict={"params": values_of(params.to_dict(), keys), "setting": name},
         )
         if main_rank:
-            log_checkpoint(mlflow, result.checkpoint, f"train@{name}")
+            mlflow.log_params({"resumed_from_epoch": result.resumed_from})
+            _publish(scratch, out, result, run_ref(mlflow))
+            log_checkpoint(mlflow, out / result.checkpoint.name, f"train@{name}")
     if not main_rank:
         return
     write_json(
@@ -139,28 +203,51 @@ def main(name: str) -> None:
             for h in result.history
         ],
     )
-    write_json(
-        out / "train_summary.json",
-        {
-            "epochs": result.epochs,
-            "steps": result.steps,
-            "level": result.level,
-            "resumed_from": result.resumed_from,
-        },
-    )
     print(
         f"train@{name}: {result.epochs} epochs, {result.steps} steps, level {result.level}"
     )
 
 
-def _prepare(out: Path, digest: str) -> None:
-    """``out`` stamped with ``digest``; emptied first when made with other params."""
-    stamp = out / "params_digest.txt"
-    if out.exists() and (not stamp.exists() or stamp.read_text().strip() != digest):
-        shutil.rmtree(out)  # params changed: never resume someone else's run
-    out.mkdir(parents=True, exist_ok=True)
-    # a new file: a DVC cache hardlink in its place is replaced, never written into
-    atomic_write_text(stamp, digest + "\n")
+RUN_FILE = "mlflow_run.json"  # in models/<setting>/: the MLflow run that trained it
+
+
+def run_ref(mlflow) -> dict[str, str]:
+    """The active MLflow run, as evaluate finds it again: ``{run_id, experiment_id}``."""
+    info = mlflow.active_run().info
+    return {"run_id": info.run_id, "experiment_id": info.experiment_id}
+
+
+def _prepare(scratch: Path) -> None:
+    """``scratch`` ready; other keys' scratch folders of this setting removed."""
+    if scratch.parent.is_dir():
+        for other in scratch.parent.iterdir():
+            if other != scratch:  # another params or data version: never resumed
+                shutil.rmtree(other, ignore_errors=True)
+    scratch.mkdir(parents=True, exist_ok=True)
+
+
+def _publish(scratch: Path, out: Path, result, run: dict[str, str]) -> None:
+    """``out`` = the scratch folder's files (hard links) + summary + run, in one swap.
+
+    The scratch folder is removed only after the swap: a crash before it leaves the
+    checkpoint to resume from.
+    """
+    with atomic_dir(out) as tmp:
+        for f in sorted(p for p in scratch.rglob("*") if p.is_file()):
+            dst = tmp / f.relative_to(scratch)
+            dst.parent.mkdir(parents=True, exist_ok=True)
+            try:
+                os.link(f, dst)
+            except OSError:  # a file system without hard links
+                shutil.copy2(f, dst)
+        write_json(
+            tmp / "train_summary.json",
+            {"epochs": result.epochs, "steps": result.steps, "level": result.level},
+        )
+        write_json(tmp / RUN_FILE, run)
+    shutil.rmtree(scratch, ignore_errors=True)
+    if scratch.parent.is_dir() and not any(scratch.parent.iterdir()):
+        scratch.parent.rmdir()
 
 
 if __name__ == "__main__":

@@ -19,23 +19,26 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 DVC = Path(sys.executable).with_name("dvc")
 
-# Writes models/s/checkpoint.pt as the train stage does: a temporary file, then
-# os.replace (pipeline/atomic.py), into a persistent output.
+# Writes models/s/checkpoint.pt as the train stage does: the checkpoint in a scratch
+# folder outside the output, then hard-linked into a temporary folder that replaces
+# the output in one rename (stages/train.py), then the scratch folder removed.
 STAGE = """
 stages:
   train:
     cmd: python write.py {tag}
     deps: [write.py]
     outs:
-      - models/s:
-          persist: true
+      - models/s
 """
 WRITE = """
-import os, sys
-os.makedirs("models/s", exist_ok=True)
-with open("models/s/checkpoint.tmp", "wb") as f:
+import os, shutil, sys
+os.makedirs(".scratch/s", exist_ok=True)
+with open(".scratch/s/checkpoint.pt", "wb") as f:
     f.write(sys.argv[1].encode() * 100_000)
-os.replace("models/s/checkpoint.tmp", "models/s/checkpoint.pt")
+os.makedirs("models/.s.tmp")
+os.link(".scratch/s/checkpoint.pt", "models/.s.tmp/checkpoint.pt")
+os.replace("models/.s.tmp", "models/s")
+shutil.rmtree(".scratch")
 """
 
 
@@ -71,7 +74,7 @@ def test_checkpoint_is_stored_once(tmp_path):
     assert ckpt.stat().st_nlink == 2
     assert not os.access(ckpt, os.W_OK) or os.geteuid() == 0  # protected (not for root)
     assert oct(ckpt.stat().st_mode & 0o777) == "0o444"
-    # retrained (persist: DVC unprotects it first): the new checkpoint is linked too,
+    # retrained (DVC removes the output first): the new checkpoint is linked too,
     # the old version stays in the cache until `dvc gc`
     (repo / "dvc.yaml").write_text(STAGE.format(tag="b"))
     _run([str(DVC), "repro"], repo)
@@ -80,3 +83,8 @@ def test_checkpoint_is_stored_once(tmp_path):
     sizes = [p.stat().st_size for p in _cache_files(repo)]
     assert sizes.count(100_000) == 2
     assert "up to date" in _run([str(DVC), "status"], repo)
+    # and back: restored from the run cache, linked, nothing run
+    (repo / "dvc.yaml").write_text(STAGE.format(tag="a"))
+    out = _run([str(DVC), "repro"], repo)
+    assert "is cached - skipping run" in out, out
+    assert ckpt.read_bytes()[:1] == b"a" and ckpt.stat().st_nlink == 2

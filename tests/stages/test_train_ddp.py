@@ -27,9 +27,11 @@ import torch
 import yaml
 
 from pipeline.checkpoint import load_checkpoint
+from pipeline.config import apply_preset, load_params, load_presets
 from pipeline.data.masks import import_masks
 from pipeline.data.preprocess import preprocess
 from pipeline.data.synth import generate
+from stages.train import train_params
 from tests.conftest import repo_params
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -76,20 +78,19 @@ def data(tmp_path_factory) -> Path:
 
 
 def _repo(dst: Path, data: Path, nproc: int) -> Path:
-    """A copy of the code and params.yaml on the tiny profile with ``nproc`` ranks."""
+    """A copy of the code and params.yaml: the tiny preset, TINY_EXTRA, ``nproc`` ranks."""
     for sub in ("pipeline", "stages"):
         shutil.copytree(
             ROOT / sub, dst / sub, ignore=shutil.ignore_patterns("__pycache__")
         )
     shutil.copytree(data, dst / "data")
     text = (ROOT / "params.yaml").read_text()
-    extra = {**TINY_EXTRA, "train.nproc_per_node": nproc}
-    lines = "".join(f"    {yaml.safe_dump({k: v})}" for k, v in extra.items())
-    cpu = "  cpu: {}"  # the line after the tiny block: its keys win over the tiny ones
-    assert text.count(cpu) == 1 and text.count("\nprofile: cpu\n") == 1
-    text = text.replace(cpu, lines + cpu).replace(
-        "\nprofile: cpu\n", "\nprofile: tiny\n"
-    )
+    presets = load_presets(ROOT / "profiles.yaml")
+    raw = yaml.safe_load(apply_preset(text, presets, "tiny"))
+    for dotted, value in {**TINY_EXTRA, "train.nproc_per_node": nproc}.items():
+        section, key = dotted.split(".")
+        raw[section][key] = value
+    text = yaml.safe_dump(raw, sort_keys=False)
     (dst / "params.yaml").write_text(text)
     return dst
 
@@ -122,8 +123,7 @@ def _train(repo: Path, timeout: float = 300) -> str:
 
 def _curve(repo: Path) -> list[dict]:
     rows = json.loads((repo / "reports" / "plots" / f"{SETTING}.json").read_text())
-    skip = ("train/images_per_s",)  # timing
-    return [{k: v for k, v in r.items() if k not in skip} for r in rows]
+    return rows
 
 
 def _assert_same_curve(a: list[dict], b: list[dict]) -> None:
@@ -187,9 +187,14 @@ def test_two_ranks_one_run_one_checkpoint_same_curve(tmp_path, data, one_process
     # instead of the global batch would move the running variances by far more.
     for k, v in one["model"].items():
         torch.testing.assert_close(two["model"][k], v, rtol=5e-2, atol=1e-3)
-    # same params hash as one process: a run may resume under another launch
-    stamp = (repo / "models" / SETTING / "params_digest.txt").read_text()
-    assert stamp == (one_process / "models" / SETTING / "params_digest.txt").read_text()
+    # the same scratch key as one process: a run may resume under another launch
+    # (the launch keys are no input of the stage's key)
+    keys = [
+        load_params(r / "params.yaml").digest(train_params(SETTING, "p3d", False))
+        for r in (repo, one_process)
+    ]
+    assert keys[0] == keys[1]
+    assert load_params(repo / "params.yaml").train.nproc_per_node == 2
 
 
 def _workers(launcher: int) -> list[int]:
@@ -217,7 +222,7 @@ def test_two_ranks_killed_after_an_epoch_resume_to_the_same_curve(
     tmp_path, data, one_process
 ):
     repo = _repo(tmp_path / "repo", data, nproc=2)
-    history = repo / "models" / SETTING / "history.json"
+    scratch = repo / ".scratch" / "train" / SETTING  # <key>/: outside the DVC output
     proc = subprocess.Popen(
         [sys.executable, "-m", "stages.train", SETTING],
         cwd=repo,
@@ -228,7 +233,7 @@ def test_two_ranks_killed_after_an_epoch_resume_to_the_same_curve(
     )
     try:
         deadline = time.monotonic() + 240
-        while not history.exists() and proc.poll() is None:
+        while not list(scratch.glob("*/history.json")) and proc.poll() is None:
             assert time.monotonic() < deadline, "no epoch finished"
             time.sleep(0.05)
         workers = _workers(proc.pid)
@@ -237,19 +242,21 @@ def test_two_ranks_killed_after_an_epoch_resume_to_the_same_curve(
     finally:
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)
-    done = load_checkpoint(repo / "models" / SETTING / "checkpoint.pt")["epoch"]
+    (checkpoint,) = scratch.glob("*/checkpoint.pt")
+    done = load_checkpoint(checkpoint)["epoch"]
     assert 1 <= done < TINY_EXTRA["train.epochs"], "the run ended before the kill"
+    assert not (repo / "models" / SETTING).exists()  # no half-written output
     assert len(workers) == 2
     deadline = time.monotonic() + 30
     while any(_alive(w) for w in workers):  # they notice the launcher is gone
         assert time.monotonic() < deadline, "workers outlived torchrun"
         time.sleep(0.2)
     _train(repo)
-    summary = json.loads((repo / "models" / SETTING / "train_summary.json").read_text())
-    assert summary["resumed_from"] == done
+    assert not scratch.exists()  # the output is complete: nothing left to resume
     _assert_same_curve(_curve(one_process), _curve(repo))
     # one run per launch, not per rank; the killed one is FAILED (rank 0 saw its
     # peer go) or KILLED (closed as stale when the stage started again)
     first, second = sorted(_runs(repo), key=lambda r: r.info.start_time)
     assert first.info.status in {"FAILED", "KILLED"}
     assert second.info.status == "FINISHED"
+    assert second.data.params["resumed_from_epoch"] == str(done)
