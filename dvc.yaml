@@ -3,8 +3,11 @@
 # -> report (reports/index.html)
 # deps: the stage's script and every repository module it imports, transitively (a layer
 # folder where the stage uses that layer), and nothing else; tests/test_dvc_graph.py checks
-# them against the imports. params: exactly the keys the stage reads; the tiny-graph test
-# (tests/stages/test_repro_tiny.py) checks them against the keys each stage read.
+# them against the imports. params: exactly the keys the stage reads in params.yaml (where
+# `python -m pipeline profile` writes a preset: no stage reads profiles.yaml); the
+# tiny-graph test (tests/stages/test_repro_tiny.py) checks them against the keys each
+# stage read. No output is persist and none is a plain `cache: false` out of a train or
+# evaluate stage, so DVC's run cache restores them (an undone edit retrains nothing).
 vars:
   - mask_sets:
       p3d-pointrend: {dataset: p3d, masks: pointrend}
@@ -29,7 +32,7 @@ stages:
         - pipeline/data/synth
         - pipeline/geometry
         - pipeline/render
-      params: [profile, profiles, data.source, data.synth]
+      params: [data.source, data.synth]
       outs:
         - data/synth/${item}
 
@@ -56,8 +59,6 @@ stages:
         - pipeline/geometry
         - data/synth/${item}
       params:
-        - profile
-        - profiles
         - data.source
         - data.on_bad_record      # real data only, as the three roots
         - data.real.cub_images
@@ -86,8 +87,6 @@ stages:
         - pipeline/settings.py
         - data/source/${item.dataset}
       params:
-        - profile
-        - profiles
         - data.source
         - data.on_bad_record
         - data.real.pascal_masks  # real Pascal3D+ only: segmenter outputs, then
@@ -116,7 +115,7 @@ stages:
         - pipeline/settings.py
         - data/source/${item.dataset}
         - data/masks/${key}
-      params: [profile, profiles, preprocess.image_size, preprocess.pad_factor, data.on_bad_record]
+      params: [preprocess.image_size, preprocess.pad_factor, data.on_bad_record]
       outs:
         - data/preprocessed/${key}
 
@@ -136,6 +135,8 @@ stages:
         - pipeline/data/loader.py
         - pipeline/data/manifest.py
         - pipeline/data/schema.py
+        - pipeline/determinism.py
+        - pipeline/distributed.py
         - pipeline/geometry
         - pipeline/losses.py
         - pipeline/meshio.py
@@ -145,10 +146,9 @@ stages:
         - pipeline/scalars.py
         - pipeline/settings.py
         - pipeline/train.py
+        - pipeline/train_artifacts.py
         - data/preprocessed/${item.dataset}-${item.masks}
       params:
-        - profile
-        - profiles
         - settings.${key}.dataset # not the description: editing it retrains nothing
         - settings.${key}.classes
         - settings.${key}.masks
@@ -171,9 +171,8 @@ stages:
         - preprocess.image_size
         - preprocess.jitter_factor
         - preprocess.flip_probability
-      outs:
-        - models/${key}:
-            persist: true   # training resumes from its last checkpoint after a crash
+      outs:   # not persist: run-cached; a crash resumes from .scratch/train/ (stages/train.py)
+        - models/${key}
       plots:
         - reports/plots/${key}.json:
             cache: false
@@ -205,8 +204,6 @@ stages:
         - data/preprocessed/${item.dataset}-${item.masks}
         - data/source/${item.dataset}
       params:
-        - profile
-        - profiles
         - settings.${key}.dataset
         - settings.${key}.classes
         - settings.${key}.masks
@@ -215,12 +212,34 @@ stages:
         - settings.${key}.replica_of
         - model.imagenet_weights  # pretrained_used in the metrics
         - loss.vgg_weights        # percept_enabled in the metrics
-        - eval
+        - eval.mask_threshold
+        - eval.voxel_resolution
+        - eval.global_alignment
+        - eval.inception_weights
+        - eval.qualitative_count
       outs:
         - reports/eval/${key}
       metrics:
         - reports/metrics/${key}.json:
             cache: false
+
+  perf:   # measurements (latency, memory): the one output that differs between runs
+    cmd: python -m stages.perf
+    deps:
+      - stages/perf.py
+      - stages/common.py
+      - pipeline/atomic.py
+      - pipeline/checkpoint.py
+      - pipeline/config.py
+      - pipeline/geometry
+      - pipeline/model
+      - pipeline/perf.py
+      - pipeline/settings.py
+      - models/auto4_n4   # PERF_SETTING in pipeline/settings.py
+    params: [eval.latency_repeats]
+    metrics:
+      - reports/perf.json:
+          cache: false
 
   tables:
     cmd: python -m stages.tables
@@ -234,7 +253,8 @@ stages:
       - pipeline/settings.py
       - pipeline/tables
       - reports/metrics
-    params: [profile, profiles, settings, loss.p3d, loss.cub, loss.vgg_weights,
+      - reports/perf.json
+    params: [profile, settings, loss.p3d, loss.cub, loss.vgg_weights,
              model.imagenet_weights, data.source]
     outs:
       - reports/tables:
@@ -260,7 +280,7 @@ stages:
       - models
       - data/synth/p3d
       - data/synth/cub
-    params: [profile, profiles, settings, data.source]
+    params: [profile, settings, data.source]
     outs:
       - reports/figures:
           cache: false
@@ -285,10 +305,12 @@ stages:
       - pipeline/settings.py
       - pipeline/tables
       - reports/metrics
+      - reports/perf.json
+      - reports/plots
       - reports/figures
       - reports/eval
       - models
-    params: [profile, profiles, settings, loss.p3d, loss.cub, loss.vgg_weights,
+    params: [profile, settings, loss.p3d, loss.cub, loss.vgg_weights,
              model.imagenet_weights, data.source]
     outs:
       - reports/index.html:

@@ -26,6 +26,8 @@ stages:
         - pipeline/data/loader.py
         - pipeline/data/manifest.py
         - pipeline/data/schema.py
+        - pipeline/determinism.py
+        - pipeline/distributed.py
         - pipeline/geometry
         - pipeline/losses.py
         - pipeline/meshio.py
@@ -35,10 +37,9 @@ stages:
         - pipeline/scalars.py
         - pipeline/settings.py
         - pipeline/train.py
+        - pipeline/train_artifacts.py
         - data/preprocessed/${item.dataset}-${item.masks}
       params:
-        - profile
-        - profiles
         - seeds.${key}.dataset # not the description: editing it retrains nothing
         - seeds.${key}.classes
         - seeds.${key}.masks
@@ -62,8 +63,7 @@ stages:
         - preprocess.jitter_factor
         - preprocess.flip_probability
       outs:
-        - seeds/models/${key}:
-            persist: true   # training resumes from its last checkpoint after a crash
+        - seeds/models/${key}   # not persist: run-cached (stages/train.py)
       plots:
         - seeds/plots/${key}.json:
             cache: false
@@ -96,8 +96,6 @@ stages:
         - data/preprocessed/${item.dataset}-${item.masks}
         - data/source/${item.dataset}
       params:
-        - profile
-        - profiles
         - seeds.${key}.dataset
         - seeds.${key}.classes
         - seeds.${key}.masks
@@ -106,7 +104,11 @@ stages:
         - seeds.${key}.replica_of
         - model.imagenet_weights  # pretrained_used in the metrics
         - loss.vgg_weights        # percept_enabled in the metrics
-        - eval
+        - eval.mask_threshold
+        - eval.voxel_resolution
+        - eval.global_alignment
+        - eval.inception_weights
+        - eval.qualitative_count
       outs:
         - seeds/eval/${key}
       metrics:
@@ -126,7 +128,7 @@ stages:
       - pipeline/tables
       - reports/metrics
       - seeds/metrics
-    params: [profile, profiles, settings, seeds]
+    params: [profile, settings, seeds]
     outs:
       - seeds/tables:
           cache: false

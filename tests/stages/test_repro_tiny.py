@@ -9,6 +9,7 @@ editing library code marks the stages that import it, and that each stage's
 """
 
 import csv
+import hashlib
 import json
 import os
 import shutil
@@ -145,7 +146,7 @@ def test_second_repro_is_noop_and_edits_are_local(repo):
         dst, env, "params.yaml", row, row.replace("[aeroplane, car]", "[car]")
     )
     assert own <= changed <= own | {"tables", "figures", "report"}, changed
-    # a description is read by the reports only: nothing retrains
+    # a description is read by the reports only: nothing retrains or re-evaluates
     changed = _status_after(
         dst,
         env,
@@ -159,6 +160,54 @@ def test_second_repro_is_noop_and_edits_are_local(repo):
         "report",
         "seeds/dvc.yaml:claims",
     }, changed
+
+
+def _groups(changed: set[str]) -> set[str]:
+    return {name.split("@")[0] for name in changed}
+
+
+def test_edits_outside_a_stage_inputs_rerun_nothing(repo):
+    """Presets, the README, tests and benchmarks are no stage's input."""
+    dst, env = repo
+    for file, old, new in [
+        # an inactive preset (the copy runs tiny) and the active one: presets are
+        # applied to params.yaml by `python -m pipeline profile`, never read by a stage
+        ("profiles.yaml", "  train.epochs: 500", "  train.epochs: 400"),
+        ("profiles.yaml", "  train.epochs: 2", "  train.epochs: 3"),
+    ]:
+        assert _status_after(dst, env, file, old, new) == set(), (file, old)
+    for file in ("README.md", "tests/test_config.py", "benchmarks/train_step.py"):
+        assert _edit_code(dst, env, file) == set(), file
+
+
+def test_a_key_reruns_exactly_its_readers(repo):
+    dst, env = repo
+    evaluates = {
+        n for n in _stage_names(dst) if n.split(":")[-1].startswith("evaluate@")
+    }
+    trains = {n for n in _stage_names(dst) if n.split(":")[-1].startswith("train@")}
+    # an evaluation protocol key: every evaluation, no training, not perf
+    changed = _status_after(
+        dst, env, "params.yaml", "  mask_threshold: 0.5", "  mask_threshold: 0.6"
+    )
+    assert changed == evaluates, changed ^ evaluates
+    # the latency protocol: the perf stage alone
+    changed = _status_after(
+        dst, env, "params.yaml", "  latency_repeats: 3", "  latency_repeats: 4"
+    )
+    assert changed == {"perf"}, changed
+    # a training key: every training (aliases too: they read their setting's keys)
+    changed = _status_after(
+        dst, env, "params.yaml", "  batch_size: 4", "  batch_size: 2"
+    )
+    assert changed == trains, changed ^ trains
+
+
+def _stage_names(dst: Path) -> set[str]:
+    """Every stage of both pipelines, as `dvc status` names them."""
+    names = {s.name for s in expand_stages(dst)}
+    seeds = yaml.safe_load((dst / "seeds" / "dvc.lock").read_text())["stages"]
+    return names | {f"seeds/dvc.yaml:{s}" for s in seeds}
 
 
 def test_the_seeds_pipeline_decides_the_claims_over_its_seeds(repo):
@@ -393,35 +442,73 @@ def _lock_outs(root: Path) -> dict[str, dict[str, str]]:
     }
 
 
-# Wall-clock and memory numbers in the metrics (perf.latency_ms_mean, eval_seconds,
-# the process's peak RSS): never the same twice.
-_TIMING = ("seconds", "latency", "_ms", "img_s", "per_s", "memory", "rss", "peak")
+def _file_md5s(folder: Path) -> dict[str, str]:
+    return {
+        p.relative_to(folder).as_posix(): hashlib.md5(p.read_bytes()).hexdigest()
+        for p in sorted(folder.rglob("*"))
+        if p.is_file()
+    }
 
 
-def _untimed(m):
-    """``m`` without its timing and memory entries, at every depth."""
-    if isinstance(m, dict):
-        return {
-            k: _untimed(v) for k, v in m.items() if not any(t in k for t in _TIMING)
-        }
-    return m
+def test_mlflow_logs_the_params_dvc_recorded_into_the_run_named_in_the_model(repo):
+    """The train run's params are dvc.lock's for that stage, key for key, and the
+    evaluate stage logged into the run that ``models/<s>/mlflow_run.json`` names."""
+    from mlflow.tracking import MlflowClient
+
+    from pipeline.config import flatten
+
+    dst, env = repo
+    name = "aerocar_n1"
+    lock = yaml.safe_load((dst / "dvc.lock").read_text())["stages"][f"train@{name}"]
+    recorded = flatten(lock["params"]["params.yaml"])
+    ref = json.loads((dst / "models" / name / "mlflow_run.json").read_text())
+    run = MlflowClient(env["MLFLOW_TRACKING_URI"]).get_run(ref["run_id"])
+    logged = run.data.params
+    assert {k: logged.get(k) for k in recorded} == {
+        k: str(v) for k, v in recorded.items()
+    }
+    assert logged["train.batch_size"] == "4"  # the tiny preset, as params.yaml says
+    assert "test.mask_iou_pred_cam" in run.data.metrics  # evaluate logged here
+
+
+def test_a_key_changed_and_back_restores_from_the_run_cache(repo):
+    """Training's run cache is on: undoing an edit checks the old model out."""
+    dst, env = repo
+    dvc, stage = str(BIN / "dvc"), "train@aerocar_n1"
+    before = _file_md5s(dst / "models" / "aerocar_n1")
+    path = dst / "params.yaml"
+    text = path.read_text()
+    assert text.count("  lr: 0.001\n") == 1
+    path.write_text(text.replace("  lr: 0.001\n", "  lr: 0.0015\n"))
+    try:
+        out = _run([dvc, "repro", "--single-item", stage], dst, env)
+        assert f"Running stage '{stage}'" in out, out
+        assert _file_md5s(dst / "models" / "aerocar_n1") != before
+    finally:
+        path.write_text(text)
+    out = _run([dvc, "repro", "--single-item", stage], dst, env)
+    assert f"Stage '{stage}' is cached - skipping run, checking out outputs" in out, out
+    assert "Running stage" not in out, out
+    assert _file_md5s(dst / "models" / "aerocar_n1") == before
+    assert not (dst / ".scratch" / "train" / "aerocar_n1").exists()
+    status = json.loads(_run([dvc, "status", "--json"], dst, env) or "{}")
+    assert status == {}, status
 
 
 def test_a_stage_run_twice_gives_the_same_bytes(repo):
-    """Same machine, same thread count: the data are byte-identical, the trained
-    weights bit-identical and the metrics equal (but for wall-clock timings).
+    """Same machine, same thread count: a forced rerun of a data, a train and an
+    evaluate stage gives the locked hashes back, bit for bit. The one file that
+    differs is the train stage's ``mlflow_run.json``: the new MLflow run it names.
 
     Runs last in this module: it rewrites one setting's model, which later tests
     would see as a change.
     """
-    import torch
-
     dst, env = repo
     before = _lock_outs(dst)
     name = "aerocar_n1"  # a setting that trains in tiny (index 0)
-    ckpt = dst / "models" / name / "checkpoint.pt"
-    weights = torch.load(ckpt, map_location="cpu", weights_only=True)["model"]
-    metrics = json.loads((dst / "reports" / "metrics" / f"{name}.json").read_text())
+    model = dst / "models" / name
+    files = _file_md5s(model)
+    run = json.loads((model / "mlflow_run.json").read_text())
     dvc = str(BIN / "dvc")
     for stage in (
         "synth@cub",
@@ -431,11 +518,11 @@ def test_a_stage_run_twice_gives_the_same_bytes(repo):
     ):
         _run([dvc, "repro", "--force", "--single-item", stage], dst, env)
     after = _lock_outs(dst)
-    for stage in ("synth@cub", "preprocess@cub-gt"):
+    for stage in ("synth@cub", "preprocess@cub-gt", f"evaluate@{name}"):
         assert after[stage] == before[stage], stage
-    again = torch.load(ckpt, map_location="cpu", weights_only=True)["model"]
-    assert weights.keys() == again.keys()
-    for key in weights:
-        assert torch.equal(weights[key], again[key]), key
-    rerun = json.loads((dst / "reports" / "metrics" / f"{name}.json").read_text())
-    assert _untimed(rerun) == _untimed(metrics)
+    again = _file_md5s(model)
+    assert again.pop("mlflow_run.json") != files.pop("mlflow_run.json")
+    assert again == files
+    assert json.loads((model / "mlflow_run.json").read_text()) != run
+    plots = f"reports/plots/{name}.json"
+    assert after[f"train@{name}"][plots] == before[f"train@{name}"][plots]
