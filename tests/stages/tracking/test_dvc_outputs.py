@@ -1,14 +1,34 @@
-"""stages.tracking.dvc_outputs: input data as datasets, checkpoints as pointers."""
+"""stages.tracking.dvc_outputs: DVC's hashes, input data as datasets, checkpoints as
+pointers.
 
-import functools
+The hash tests build a DVC repository of their own in tmp (``dvc init --no-scm``, one
+stage, ``dvc repro`` as a subprocess, with a DVC state database in tmp) and compare
+:func:`dvc_hash` with what DVC wrote into its ``dvc.lock``.
+"""
+
+import hashlib
 import json
+import os
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
-import yaml
 
 from stages.tracking import dvc_outputs, provenance, runs
-from stages.tracking.store import REPO
+
+GEN = """\
+import os, sys
+out = sys.argv[1]
+os.makedirs(f"{out}/train", exist_ok=True)
+for i in range(30):
+    with open(f"{out}/train/crop_{i:02d}.npy", "wb") as f:
+        f.write(bytes([i]) * (1000 + i))
+with open(f"{out}/meta.json", "w") as f:
+    f.write('{"version": 1}\\n')
+with open("model.pt", "wb") as f:
+    f.write(b"\\x01" * 5000)
+"""
 
 
 def _folder(root: Path) -> Path:
@@ -19,8 +39,112 @@ def _folder(root: Path) -> Path:
     return d
 
 
-def test_dvc_dir_md5_is_dvcs_hash(tmp_path):
-    build = pytest.importorskip("dvc_data.hashfile.build").build
+def _dvc(repo: Path, *args: str) -> str:
+    out = subprocess.run(
+        [sys.executable, "-m", "dvc", *args],
+        cwd=repo,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert out.returncode == 0, out.stdout + out.stderr
+    return out.stdout
+
+
+@pytest.fixture(scope="module")
+def dvc_repo(tmp_path_factory):
+    """A DVC repository whose stage ``gen`` wrote ``data/prep`` (31 files) and
+    ``model.pt``; DVC's state database in tmp (``DVC_SITE_CACHE_DIR``)."""
+    pytest.importorskip("dvc")
+    repo = tmp_path_factory.mktemp("dvc_repo")
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv("DVC_SITE_CACHE_DIR", str(_site(repo)))
+        mp.setenv("DVC_NO_ANALYTICS", "1")
+        _dvc(repo, "init", "--no-scm", "-q")
+        (repo / "gen.py").write_text(GEN)
+        (repo / "dvc.yaml").write_text(
+            "stages:\n  gen:\n"
+            f"    cmd: {sys.executable} gen.py data/prep\n"
+            "    deps: [gen.py]\n    outs: [data/prep, model.pt]\n"
+        )
+        _dvc(repo, "repro", "-q")
+        yield repo
+
+
+@pytest.fixture
+def in_repo(dvc_repo, monkeypatch) -> Path:
+    """:func:`dvc_repo` as the working directory, with its DVC state database."""
+    monkeypatch.chdir(dvc_repo)
+    monkeypatch.setenv("DVC_SITE_CACHE_DIR", str(_site(dvc_repo)))
+    return dvc_repo
+
+
+def _site(repo: Path) -> Path:
+    return repo.parent / f"{repo.name}_site"
+
+
+def _locked_outs(repo: Path) -> dict[str, dict]:
+    """The outs of dvc.lock, read by DVC's own lock-file loader."""
+    from dvc.dvcfile import Lockfile
+    from dvc.repo import Repo
+
+    with Repo(str(repo)) as r:
+        data, _ = Lockfile(r, str(repo / "dvc.lock"))._load()
+    return {o["path"]: o for st in data["stages"].values() for o in st["outs"]}
+
+
+def _count_hashed(monkeypatch) -> list[str]:
+    """The files dvc_data reads to hash them (not found in DVC's state)."""
+    import dvc_data.hashfile.build as build
+
+    hashed: list[str] = []
+    real = build.hash_file
+
+    def counting(path, *args, **kwargs):
+        hashed.append(path)
+        return real(path, *args, **kwargs)
+
+    monkeypatch.setattr(build, "hash_file", counting)
+    return hashed
+
+
+def test_dvc_hash_is_what_dvc_lock_records(in_repo, monkeypatch):
+    outs = _locked_outs(in_repo)
+    hashed = _count_hashed(monkeypatch)
+    folder = dvc_outputs.dvc_hash(Path("data/prep"))
+    lock = outs["data/prep"]
+    assert folder == (lock["md5"], lock["size"], lock["nfiles"])
+    assert folder.md5.endswith(".dir") and folder.nfiles == 31
+    model = dvc_outputs.dvc_hash(Path("model.pt"))
+    assert model == (outs["model.pt"]["md5"], outs["model.pt"]["size"], 1)
+    assert model.md5 == hashlib.md5(b"\x01" * 5000).hexdigest()
+    assert hashed == []  # every file from DVC's state: stats and lookups, no reads
+
+
+def test_dvc_hash_is_the_datas_not_a_stale_or_torn_lock(in_repo, monkeypatch):
+    lock = (in_repo / "dvc.lock").read_text()
+    want = dvc_outputs.dvc_hash(Path("data/prep"))
+    try:
+        (in_repo / "dvc.lock").write_text(lock[: len(lock) // 2])  # DVC mid-rewrite
+        assert dvc_outputs.dvc_hash(Path("data/prep")) == want
+        # same size and file count, other bytes (a fixed-shape array rewritten)
+        crop = in_repo / "data" / "prep" / "train" / "crop_07.npy"
+        data = crop.read_bytes()
+        crop.unlink()  # DVC's cache links are read-only: replace, never write into
+        crop.write_bytes(bytes([255]) * len(data))
+        hashed = _count_hashed(monkeypatch)
+        got = dvc_outputs.dvc_hash(Path("data/prep"))
+        assert (got.size, got.nfiles) == (want.size, want.nfiles)
+        assert got.md5 != want.md5
+        assert hashed == [os.path.abspath(crop)]  # only the changed file is read
+    finally:
+        (in_repo / "dvc.lock").write_text(lock)
+        _dvc(in_repo, "checkout", "-q", "--force")
+    assert dvc_outputs.dvc_hash(Path("data/prep")) == want
+
+
+def test_dvc_hash_outside_a_dvc_repository(tmp_path):
+    from dvc_data.hashfile.build import build
     from dvc_data.hashfile.db.local import LocalHashFileDB
     from dvc_objects.fs.local import LocalFileSystem
 
@@ -30,80 +154,12 @@ def test_dvc_dir_md5_is_dvcs_hash(tmp_path):
     _, meta, obj = build(
         LocalHashFileDB(fs, str(tmp_path / "cache")), str(d), fs, "md5"
     )
-    got = dvc_outputs.dvc_dir_md5(d)
-    assert got.md5 == obj.hash_info.value
-    assert (got.size, got.nfiles) == (meta.size, meta.nfiles)
-
-
-def _lock(path: Path, out: str, md5: str, size: int, nfiles: int) -> Path:
-    import yaml
-
-    entry = {"path": out, "hash": "md5", "md5": md5, "size": size, "nfiles": nfiles}
-    lock = {"schema": "2.0", "stages": {"preprocess@x": {"cmd": "c", "outs": [entry]}}}
-    path.write_text(yaml.safe_dump(lock))
-    return path
-
-
-def test_dvc_hash_from_lock_when_it_matches_the_folder(tmp_path, monkeypatch):
-    monkeypatch.chdir(tmp_path)
-    d = _folder(tmp_path).relative_to(tmp_path)
-    real = dvc_outputs.dvc_dir_md5(d)
-    lock = _lock(tmp_path / "dvc.lock", d.as_posix(), "a" * 32 + ".dir", real.size, 2)
-    got = dvc_outputs.dvc_hash(d, lock)
-    assert got == dvc_outputs.DvcHash("a" * 32 + ".dir", real.size, 2, "dvc.lock")
-    (d / "extra.bin").write_bytes(b"new")  # changed since the lock: computed
-    assert dvc_outputs.dvc_hash(d, lock) == dvc_outputs.dvc_dir_md5(d)
-    assert dvc_outputs.dvc_hash(d, tmp_path / "no.lock").source == "computed"
+    got = dvc_outputs.dvc_hash(d)
+    assert got == (obj.hash_info.value, meta.size, 3)
+    crlf = dvc_outputs.dvc_hash(d / "crlf.txt")
+    assert crlf == (hashlib.md5(b"a\r\nb\r\n").hexdigest(), 6, 1)
     with pytest.raises(FileNotFoundError, match="data/none"):
-        dvc_outputs.dvc_hash(Path("data/none"), lock)
-
-
-def test_locked_hash_reads_only_the_entries_that_list_the_output(monkeypatch):
-    lock = REPO / "dvc.lock"
-    whole = yaml.safe_load(lock.read_text())
-    entries = [o for st in whole["stages"].values() for o in st.get("outs", [])]
-    outs = [o["path"] for o in entries]
-    assert len(outs) > 40 and len(set(outs)) == len(outs)
-    sizes = []
-    real_load = yaml.safe_load
-
-    def load(text):
-        sizes.append(len(text))
-        return real_load(text)
-
-    monkeypatch.setattr(dvc_outputs.yaml, "safe_load", load)
-    for o in entries:  # each out as the whole lock records it
-        want = dvc_outputs.DvcHash(o["md5"], o["size"], o.get("nfiles", 1), "dvc.lock")
-        assert dvc_outputs.locked_hash(o["path"], lock) == want, o["path"]
-    # each output read from the entries whose outs text names it (its own, and the
-    # few whose outs only contain it as a prefix), never from the whole lock
-    assert len(outs) <= len(sizes) < 1.2 * len(outs)
-    assert max(sizes) < len(lock.read_text()) / 10
-    assert (
-        dvc_outputs.locked_hash("data/none", lock) is None
-    )  # the whole lock, no entry
-
-
-def test_locked_hash_takes_outs_not_a_consumers_deps(tmp_path):
-    entry = {"path": "data/x", "hash": "md5", "md5": "new.dir", "size": 3, "nfiles": 1}
-    stale = {**entry, "md5": "old.dir"}
-    stages = {
-        "train@a": {
-            "cmd": "t",
-            "deps": [stale],
-            "outs": [{**entry, "path": "data/x2"}],
-        },
-        "make": {"cmd": "m", "outs": [entry]},
-    }
-    # DVC's layout, the prefix entry first (its outs text contains "data/x"); then a
-    # layout DVC never writes, read whole
-    for dump in (functools.partial(yaml.safe_dump, sort_keys=False), json.dumps):
-        lock = tmp_path / "dvc.lock"
-        lock.write_text(dump({"schema": "2.0", "stages": stages}))
-        found = dvc_outputs.locked_hash("data/x", lock)
-        assert found == dvc_outputs.DvcHash("new.dir", 3, 1, "dvc.lock"), dump
-    lock.write_text("stages: [unclosed")
-    assert dvc_outputs.locked_hash("data/x", lock) is None
+        dvc_outputs.dvc_hash(tmp_path / "data" / "none")
 
 
 def test_input_data_is_an_mlflow_dataset(store, tmp_path, monkeypatch):
@@ -115,7 +171,7 @@ def test_input_data_is_an_mlflow_dataset(store, tmp_path, monkeypatch):
         run_id = m.active_run().info.run_id
     (inp,) = client.get_run(run_id).inputs.dataset_inputs
     assert inp.dataset.name == "data/preprocessed/p3d-pointrend"
-    assert inp.dataset.digest == found.md5 == dvc_outputs.dvc_dir_md5(d).md5
+    assert inp.dataset.digest == found.md5 == dvc_outputs.dvc_hash(d).md5
     assert inp.dataset.source_type == "dvc"
     assert json.loads(inp.dataset.source) == {
         "path": "data/preprocessed/p3d-pointrend",
@@ -123,7 +179,6 @@ def test_input_data_is_an_mlflow_dataset(store, tmp_path, monkeypatch):
     }
     tags = {t.key: t.value for t in inp.tags}
     assert tags["mlflow.data.context"] == "train"
-    assert tags["mcmr.dvc_hash_source"] == "computed"
     assert tags["mcmr.nfiles"] == "2"
 
 
