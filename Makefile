@@ -7,7 +7,7 @@ STAMP := $(VENV)/.installed
 PORT ?= 5000
 HOST ?= 127.0.0.1
 
-.PHONY: repro repro-seeds rehearse test lint format ui venv viewer clean-venv push pull
+.PHONY: repro repro-seeds rehearse test test-fast lint format ui venv viewer clean-venv push pull
 
 # The bytecode of the installed packages is written once, here, by compileall on every
 # core: pip's own --compile is serial, and leaving it to first use fails where
@@ -64,6 +64,12 @@ pull: $(STAMP)
 TEST_WORKERS ?= 2
 test: lint viewer
 	OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 $(BIN)/python -m pytest -n $(TEST_WORKERS) --dist loadfile --no-loadscope-reorder --durations=25 $(PYTEST_ARGS)
+
+# The unit tests alone, in under 3 minutes on 2 workers: `make test` without ruff, the
+# modules that run the whole DVC graph (marker `graph`, set in tests/conftest.py) and the
+# other end-to-end checks (marker `slow`).
+test-fast: $(STAMP)
+	OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 $(BIN)/python -m pytest -n $(TEST_WORKERS) --dist loadfile -m "not graph and not slow" $(PYTEST_ARGS)
 
 # One formatter and linter for the whole tree (ruff; settings in pyproject.toml).
 lint: $(STAMP)

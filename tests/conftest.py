@@ -40,13 +40,33 @@ LONGEST_FIRST = (
 )
 
 
+# The modules that run the whole DVC graph (the tiny `dvc repro` with its seeds, a sweep
+# of DVC experiments, the real-format rehearsal): marked `graph`. `make test-fast` leaves
+# them out, with the other end-to-end checks (marked `slow` in their modules).
+GRAPH = (
+    "tests/stages/test_repro_tiny.py",
+    "tests/stages/test_sweeps.py",
+    "tests/tools/test_rehearse.py",
+)
+
+
+def pytest_configure(config):
+    config.addinivalue_line(
+        "markers", "graph: runs the whole DVC graph (deselect with -m 'not graph')"
+    )
+
+
 def _module_rank(item: pytest.Item) -> int:
     path = item.nodeid.split("::", 1)[0]
     return LONGEST_FIRST.index(path) if path in LONGEST_FIRST else len(LONGEST_FIRST)
 
 
+@pytest.hookimpl(tryfirst=True)  # before -m deselects: it sees the `graph` marker
 def pytest_collection_modifyitems(config, items):
     items.sort(key=_module_rank)  # stable: the rest keep their collection order
+    for item in items:
+        if item.nodeid.split("::", 1)[0] in GRAPH:
+            item.add_marker(pytest.mark.graph)
     if torch.cuda.is_available():
         return
     skip = pytest.mark.skip(reason="needs CUDA")
