@@ -67,7 +67,7 @@ from pipeline.geometry.quaternion import quaternion_from_euler
 from pipeline.losses import MCMRCriterion
 from pipeline.model.mcmr import MCMR
 from pipeline.render import SoftRasterizer
-from pipeline.train import build_optimizer, fit
+from pipeline.train import TrainJob, build_optimizer, fit
 
 ROOT = Path(__file__).resolve().parents[1]
 PARTS = ("parity", "train_step", "reconstruct", "paper", "ddp")
@@ -379,22 +379,23 @@ def _paper_fit(
         seed=tp.seed,
     )
     val = CropDataset(folder, "val", setting.classes)
-    return fit(
-        train,
-        val if len(val) else None,
-        setting,
-        params.model,
-        params.loss_weights(setting.dataset),
-        params.loss,
-        tp,
-        sz.size,
-        out_dir,
+    job = TrainJob(
+        train_ds=train,
+        val_ds=val if len(val) else None,
+        setting=setting,
+        model_params=params.model,
+        loss_weights=params.loss_weights(setting.dataset),
+        loss_params=params.loss,
+        train_params=tp,
+        image_size=sz.size,
+        out_dir=out_dir,
         resume=False,
         device=device,
         params_dict={"gpu_check": True},
         model_overrides=sz.overrides,
         progress=False,
     )
+    return fit(job)
 
 
 def paper_profile(

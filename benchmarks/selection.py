@@ -32,7 +32,7 @@ from pipeline.data.preprocess import preprocess
 from pipeline.evaluate import forced_meanshape_ious
 from pipeline.metrics.classification import classification_accuracy
 from pipeline.render import SoftRasterizer
-from pipeline.train import fit
+from pipeline.train import TrainJob, fit
 
 
 def _value(text: str):
@@ -145,19 +145,20 @@ def main() -> None:
     )
     val_ds = CropDataset(folder, "val", setting.classes)
     print(f"{args.setting}: {tp}\ntorch threads: {torch.get_num_threads()}")
-    res = fit(
-        train_ds,
-        val_ds if len(val_ds) else None,
-        setting,
-        params.model,
-        params.loss_weights(setting.dataset),
-        params.loss,
-        tp,
-        pp.image_size,
-        args.out,
+    job = TrainJob(
+        train_ds=train_ds,
+        val_ds=val_ds if len(val_ds) else None,
+        setting=setting,
+        model_params=params.model,
+        loss_weights=params.loss_weights(setting.dataset),
+        loss_params=params.loss,
+        train_params=tp,
+        image_size=pp.image_size,
+        out_dir=args.out,
         resume=False,
         device="cpu",
     )
+    res = fit(job)
     for h in res.history:
         val = {k: round(v, 3) for k, v in h.items() if k.startswith("val/")}
         print(f"epoch {h['epoch']}: {val}")

@@ -37,9 +37,9 @@ def _child(args) -> None:
     import torch
 
     torch.set_num_threads(args.threads)
+    import pipeline.train as train
     from pipeline.config import Setting, load_params
     from pipeline.geometry.quaternion import quaternion_from_euler
-    from pipeline.train import fit
 
     size = args.size
 
@@ -84,18 +84,22 @@ def _child(args) -> None:
         description="train_memory benchmark",
     )
     with tempfile.TemporaryDirectory() as out:
-        fit(
-            Crops(),
-            None,
-            setting,
-            params.model,
-            params.loss_weights("p3d"),
-            params.loss,
-            tp,
-            size,
-            out,
+        job = dict(
+            train_ds=Crops(),
+            val_ds=None,
+            setting=setting,
+            model_params=params.model,
+            loss_weights=params.loss_weights("p3d"),
+            loss_params=params.loss,
+            train_params=tp,
+            image_size=size,
+            out_dir=Path(out),
             progress=False,
         )
+        if hasattr(train, "TrainJob"):
+            train.fit(train.TrainJob(**job))
+        else:  # a --tree from before the TrainJob record: the same names as arguments
+            train.fit(**job)
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     print(json.dumps({"steps": args.steps, "peak_mib": peak}))
 

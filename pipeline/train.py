@@ -2,9 +2,11 @@
 
 Usage (library; the DVC stage ``stages/train.py`` calls it)::
 
-    result = fit(train_ds, val_ds, setting, params.model, params.loss_weights("p3d"),
-                 params.loss, params.train, image_size=64, out_dir=Path("models/x"),
-                 log_metrics=mlflow.log_metrics, params_dict=params.to_dict())
+    job = TrainJob(train_ds=train_ds, val_ds=val_ds, setting=setting,
+                   model_params=params.model, loss_weights=params.loss_weights("p3d"),
+                   loss_params=params.loss, train_params=params.train, image_size=64,
+                   out_dir=Path("models/x"), params_dict=params.to_dict())
+    result = fit(job, log_metrics=mlflow.log_metrics)
 
 Schedule (official section 6): Adam (0.9, 0.999), ``train.lr``; the mesh starts at
 level ``setting.subdivision[0]`` and, when the end level is higher, is subdivided at
@@ -88,10 +90,54 @@ HISTORY_CSV = "history.csv"
 __all__ = [
     "CHECKPOINT_NAME",
     "NonFiniteLossError",
+    "TrainJob",
     "TrainResult",
     "build_optimizer",
     "fit",
 ]
+
+
+@dataclass(frozen=True, kw_only=True)
+class TrainJob:
+    """What one :func:`fit` call trains, on which data and device, and where.
+
+    Attributes:
+        train_ds: items ``{"image": (3, R, R) float [0, 1], "mask": (1, R, R) float,
+            "cam": (7,) float [s, tx, ty, qw, qx, qy, qz], "category": () long, ...}``;
+            ``set_epoch(e)`` is called when present (augmentation as a function of
+            the epoch).
+        val_ds: same items, or None (no validation metrics).
+        setting: the table row (meanshapes, subdivision schedule, pretrained).
+        model_params: ``params.model``.
+        loss_weights: lambda_1..9 of the setting's dataset.
+        loss_params: ``params.loss`` (VGG weights for LPIPS, symmetry trick switch).
+        train_params: ``params.train``.
+        image_size: R, the crop side (a multiple of 64).
+        out_dir: checkpoints, ``history.json`` / ``history.csv`` and artifacts.
+        resume: continue from ``out_dir/checkpoint.pt`` when it exists.
+        device: ``"cpu"`` or ``"cuda"`` (under torchrun, ``cuda:LOCAL_RANK``).
+        params_dict: the resolved params, stored in every checkpoint.
+        model_overrides: extra :class:`MCMRConfig` fields (tests shrink widths).
+        progress: show a tqdm bar (rank 0).
+    """
+
+    train_ds: Dataset
+    val_ds: Dataset | None
+    setting: Setting
+    model_params: ModelParams
+    loss_weights: LossWeights
+    loss_params: LossParams
+    train_params: TrainParams
+    image_size: int
+    out_dir: Path
+    resume: bool = True
+    device: str | torch.device = "cpu"
+    params_dict: dict[str, Any] | None = None
+    model_overrides: Mapping[str, Any] | None = None
+    progress: bool = True
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "out_dir", Path(self.out_dir))
 
 
 @dataclass
@@ -278,44 +324,16 @@ def build_optimizer(
 
 
 def fit(
-    train_ds: Dataset,
-    val_ds: Dataset | None,
-    setting: Setting,
-    model_params: ModelParams,
-    loss_weights: LossWeights,
-    loss_params: LossParams,
-    train_params: TrainParams,
-    image_size: int,
-    out_dir: str | Path,
+    job: TrainJob,
     log_metrics: Callable[[dict, int], None] | None = None,
     log_artifact: Callable[[Path], None] | None = None,
-    resume: bool = True,
-    device: str | torch.device = "cpu",
-    params_dict: dict[str, Any] | None = None,
-    model_overrides: Mapping[str, Any] | None = None,
-    progress: bool = True,
 ) -> TrainResult:
     """Train (or resume training) one setting.
 
     Args:
-        train_ds: items ``{"image": (3, R, R) float [0, 1], "mask": (1, R, R) float,
-            "cam": (7,) float [s, tx, ty, qw, qx, qy, qz], ...}``; ``set_epoch(e)`` is
-            called when present (augmentation as a function of the epoch).
-        val_ds: same items, or None (no validation metrics).
-        setting: the table row (meanshapes, subdivision schedule, pretrained).
-        model_params: ``params.model``.
-        loss_weights: lambda_1..9 of the setting's dataset.
-        loss_params: ``params.loss`` (VGG weights for LPIPS, symmetry trick switch).
-        train_params: ``params.train``.
-        image_size: R, the crop side (a multiple of 64).
-        out_dir: checkpoints, ``history.json`` / ``history.csv`` and artifacts.
+        job: what to train, on which data and device, and where to write it.
         log_metrics: called as ``log_metrics(metrics, epoch)`` on rank 0.
         log_artifact: called with each artifact file (meshes, render grids) on rank 0.
-        resume: continue from ``out_dir/checkpoint.pt`` when it exists.
-        device: ``"cpu"`` or ``"cuda"`` (under torchrun, ``cuda:LOCAL_RANK``).
-        params_dict: the resolved params, stored in every checkpoint.
-        model_overrides: extra :class:`MCMRConfig` fields (tests shrink widths).
-        progress: show a tqdm bar (rank 0).
 
     Returns:
         :class:`TrainResult`.
@@ -324,33 +342,29 @@ def fit(
         NonFiniteLossError: a loss term became NaN/inf (the last checkpoint is kept).
         ValueError: bad sizes, or a checkpoint of another model configuration.
     """
-    tp = train_params
-    set_deterministic_env(tp.deterministic, device)  # before CUDA starts
-    ctx = _run_context(device, Path(out_dir), log_metrics, log_artifact, progress)
+    tp = job.train_params
+    set_deterministic_env(tp.deterministic, job.device)  # before CUDA starts
+    ctx = _run_context(job.device, job.out_dir, log_metrics, log_artifact, job.progress)
     with (
         process_group(ctx.world, ctx.device, tp.dist_timeout_s),
         deterministic_flags(tp.deterministic, ctx.device),
     ):
         if ctx.is_main:
             ctx.out_dir.mkdir(parents=True, exist_ok=True)
-        schedule = _Schedule.of(setting, tp)
-        per_rank = per_rank_batch(tp.batch_size, len(train_ds), ctx.world)
+        schedule = _Schedule.of(job.setting, tp)
+        per_rank = per_rank_batch(tp.batch_size, len(job.train_ds), ctx.world)
         _seed_all(tp.seed)  # model initialisation
-        cfg = _model_config(
-            setting, model_params, image_size, schedule.start_level, model_overrides
+        model = _build_model(_model_config(job, schedule.start_level), ctx)
+        criterion = MCMRCriterion(
+            job.image_size, job.loss_weights, job.loss_params.vgg_weights
         )
-        model = _build_model(cfg, ctx)
-        criterion = MCMRCriterion(image_size, loss_weights, loss_params.vgg_weights)
         criterion.to(ctx.device)
         generator = torch.Generator()
         generator.manual_seed(tp.seed)
-        start = _start(model, tp, generator, ctx, resume)
+        start = _start(model, tp, generator, ctx, job.resume)
         _check_same_start(start, ctx)
-        data = _Data(train_ds, val_ds, per_rank, generator)
-        flip = loss_params.flip_predictions
-        return _train(
-            model, criterion, start, data, schedule, tp, flip, params_dict, ctx
-        )
+        data = _Data(job.train_ds, job.val_ds, per_rank, generator)
+        return _train(model, criterion, start, data, schedule, job, ctx)
 
 
 # ---------------------------------------------------------------------- setup
@@ -371,19 +385,17 @@ def _run_context(
     )
 
 
-def _model_config(
-    setting: Setting,
-    model_params: ModelParams,
-    image_size: int,
-    level: int,
-    overrides: Mapping[str, Any] | None,
-) -> MCMRConfig:
+def _model_config(job: TrainJob, level: int) -> MCMRConfig:
     """The setting's model at icosphere ``level``; no ImageNet trunk unless pretrained."""
-    overrides = dict(overrides or {})
-    if not setting.pretrained:
+    overrides = dict(job.model_overrides or {})
+    if not job.setting.pretrained:
         overrides["imagenet_weights"] = None
     return MCMRConfig.from_params(
-        model_params, setting.meanshapes, image_size, ico_level=level, **overrides
+        job.model_params,
+        job.setting.meanshapes,
+        job.image_size,
+        ico_level=level,
+        **overrides,
     )
 
 
@@ -451,16 +463,12 @@ def _train(
     start: _Start,
     data: _Data,
     schedule: _Schedule,
-    tp: TrainParams,
-    flip: bool,
-    params_dict: dict[str, Any] | None,
+    job: TrainJob,
     ctx: _RunContext,
 ) -> TrainResult:
-    """The epochs from ``start.epoch`` to ``tp.epochs``: train, validate, save.
-
-    ``flip`` is ``loss.flip_predictions`` (the symmetry trick); ``params_dict`` goes
-    into every checkpoint.
-    """
+    """The epochs from ``start.epoch`` to ``train.epochs``: train, validate, save."""
+    tp, params_dict = job.train_params, job.params_dict
+    flip = job.loss_params.flip_predictions  # the symmetry trick
     optimizer, step, history = start.optimizer, start.step, start.history
     net = wrap_ddp(model, ctx.world, ctx.device)
     artifacts: list[Path] = []

@@ -37,7 +37,7 @@ from pipeline.settings import (
     uses_imagenet,
     write_alias,
 )
-from pipeline.train import fit
+from pipeline.train import TrainJob, fit
 from stages.common import DATA, SCRATCH, params_or_exit, run_paths
 from stages.launch import exit_with_launcher, is_main_rank, relaunch, wants_torchrun
 from stages.tracking.dvc_outputs import log_checkpoint, log_input_data
@@ -169,26 +169,29 @@ def main(name: str) -> None:
         )
         if main_rank:
             log_input_data(mlflow, folder, "train")
+        job = TrainJob(
+            train_ds=train_ds,
+            val_ds=val_ds,
+            setting=setting,
+            model_params=params.model,
+            loss_weights=params.loss_weights(setting.dataset),
+            loss_params=params.loss,
+            train_params=tp,
+            image_size=pp.image_size,
+            out_dir=scratch,
+            resume=True,
+            device=device,
+            # the values this stage ran with (its dvc.yaml params), nothing else
+            params_dict={"params": values_of(params.to_dict(), keys), "setting": name},
+        )
         result = fit(
-            train_ds,
-            val_ds,
-            setting,
-            params.model,
-            params.loss_weights(setting.dataset),
-            params.loss,
-            tp,
-            pp.image_size,
-            scratch,
+            job,
             log_metrics=lambda m, step: mlflow.log_metrics(
                 flat_numbers(m, keep_nan=True), step=step
             ),
             log_artifact=lambda p: mlflow.log_artifact(
                 str(p), artifact_path="training"
             ),
-            resume=True,
-            device=device,
-            # the values this stage ran with (its dvc.yaml params), nothing else
-            params_dict={"params": values_of(params.to_dict(), keys), "setting": name},
         )
         if main_rank:
             mlflow.log_params({"resumed_from_epoch": result.resumed_from})

@@ -110,7 +110,7 @@ def run(
     log_artifact=None,
 ):
     """One tiny fit() call; returns the TrainResult."""
-    from pipeline.train import fit
+    from pipeline.train import TrainJob, fit
 
     tp = replace(
         repo_params().train,
@@ -135,23 +135,22 @@ def run(
         replica_of=None,
         description="a tiny test run",
     )
-    return fit(
-        FakeCrops(n_train, kill=kill, bad=bad),
-        FakeCrops(2, seed=1),
-        setting,
-        repo_params().model,
-        WEIGHTS,
-        replace(repo_params().loss, p3d=WEIGHTS, cub=WEIGHTS),
-        tp,
-        SIZE,
-        out_dir,
-        log_metrics=log_metrics,
-        log_artifact=log_artifact,
+    job = TrainJob(
+        train_ds=FakeCrops(n_train, kill=kill, bad=bad),
+        val_ds=FakeCrops(2, seed=1),
+        setting=setting,
+        model_params=repo_params().model,
+        loss_weights=WEIGHTS,
+        loss_params=replace(repo_params().loss, p3d=WEIGHTS, cub=WEIGHTS),
+        train_params=tp,
+        image_size=SIZE,
+        out_dir=out_dir,
         resume=resume,
         params_dict={"test": True, "epochs": epochs},
         model_overrides=TINY,
         progress=False,
     )
+    return fit(job, log_metrics=log_metrics, log_artifact=log_artifact)
 
 
 def main() -> None:

@@ -306,10 +306,14 @@ def test_strict_cuda_sets_cublas_workspace_before_cuda_starts(monkeypatch, tmp_p
 
     monkeypatch.setattr(train_mod, "_run_context", first_cuda_work)
     tp = replace(repo_params().train, deterministic="strict")
+    nothing = dict.fromkeys(
+        ("train_ds", "val_ds", "setting", "model_params", "loss_weights", "loss_params")
+    )
+    job = train_mod.TrainJob(
+        **nothing, train_params=tp, image_size=64, out_dir=tmp_path, device="cuda"
+    )
     with pytest.raises(_Stop):
-        train_mod.fit(
-            None, None, None, None, None, None, tp, 64, tmp_path, device="cuda"
-        )
+        train_mod.fit(job)
     assert seen == [":4096:8"]
     monkeypatch.delenv("CUBLAS_WORKSPACE_CONFIG")
     monkeypatch.setattr(torch.cuda, "is_initialized", lambda: True)
