@@ -1,18 +1,23 @@
 """Provenance tags: the code, the tree state and the DVC experiment of a run.
 
-So that a run leads back to the exact code and params: ``mlflow.source.git.commit``,
-``mcmr.git_dirty`` (``true`` when files other than the pipeline's own outputs differ
-from that commit; ``mcmr.git_changed`` lists them), ``mcmr.dvc_exp_name`` /
-``mcmr.dvc_exp_baseline`` under ``dvc exp run`` (DVC sets ``DVC_EXP_NAME`` and
-``DVC_EXP_BASELINE_REV`` for the stages it runs); a stage that reopens a run records
-its own as ``mcmr.<kind>_git_dirty`` etc.
+So that a run leads back to the exact code and params: ``mlflow.source.git.commit``
+(with ``mlflow.source.git.branch`` and ``repoURL``: MLflow's git run context sets them
+on every new run whose entry point, ``sys.argv[0]``, lies in a git checkout; under
+``python -m stages.train`` that is ``stages/train.py``, as Python puts the module's
+full path there; :func:`stages.tracking.runs.stage_run` sets the commit where the
+context finds none), ``mcmr.git_dirty`` (``true`` when files other than the
+pipeline's own outputs differ from that commit; ``mcmr.git_changed`` lists them),
+``mcmr.dvc_exp_name`` / ``mcmr.dvc_exp_baseline`` under ``dvc exp run`` (DVC sets
+``DVC_EXP_NAME`` and ``DVC_EXP_BASELINE_REV`` for the stages it runs); a stage that
+reopens a run records its own as ``mcmr.<kind>_git_dirty`` etc.
 """
 
 from __future__ import annotations
 
+import functools
 import os
-import subprocess
 from collections.abc import Mapping
+from pathlib import Path
 from typing import NamedTuple
 
 from stages.common import DATA, MODELS, REPORTS
@@ -20,19 +25,19 @@ from stages.tracking.store import REPO
 
 
 def git_commit() -> str:
-    """The checkout's commit, or ``unknown`` outside git."""
-    try:
-        out = subprocess.run(
-            ["git", "rev-parse", "HEAD"],
-            check=False,
-            cwd=REPO,
-            capture_output=True,
-            text=True,
-            timeout=10,
-        )
-        return out.stdout.strip() or "unknown"
-    except (OSError, subprocess.SubprocessError):
-        return "unknown"
+    """The checkout's commit, or ``unknown`` outside git.
+
+    Read with ``mlflow.utils.git_utils.get_git_commit``, the helper of MLflow's git
+    run context, once per process (a stage is one process).
+    """
+    return _commit(REPO)
+
+
+@functools.cache
+def _commit(root: Path) -> str:
+    from mlflow.utils.git_utils import get_git_commit
+
+    return get_git_commit(str(root)) or "unknown"
 
 
 DVC_EXP_NAME_ENV = "DVC_EXP_NAME"  # set by DVC for every `dvc exp run` (queue or not)
@@ -47,7 +52,7 @@ class GitState(NamedTuple):
     """The checkout a stage runs in.
 
     Attributes:
-        commit: ``git rev-parse HEAD``, or ``unknown`` outside git.
+        commit: :func:`git_commit`.
         dirty: files other than :data:`PIPELINE_OUTPUTS` differ from ``commit``
             (modified, staged, deleted or untracked and not ignored); None outside git.
         changed: those files, repository-relative, sorted.
@@ -56,21 +61,6 @@ class GitState(NamedTuple):
     commit: str
     dirty: bool | None
     changed: tuple[str, ...]
-
-
-def _git(*args: str) -> str | None:
-    try:
-        out = subprocess.run(
-            ["git", *args],
-            check=False,
-            cwd=REPO,
-            capture_output=True,
-            text=True,
-            timeout=30,
-        )
-    except (OSError, subprocess.SubprocessError):
-        return None
-    return out.stdout if out.returncode == 0 else None
 
 
 def changed_files(porcelain_z: str) -> tuple[str, ...]:
@@ -97,11 +87,26 @@ def changed_files(porcelain_z: str) -> tuple[str, ...]:
 def git_state() -> GitState:
     """Commit and dirtiness of the checkout (:class:`GitState`)."""
     commit = git_commit()
-    status = _git("status", "--porcelain=v1", "-z", "--untracked-files=normal")
+    status = _git_status(REPO)
     if commit == "unknown" or status is None:
         return GitState(commit, None, ())
     changed = changed_files(status)
     return GitState(commit, bool(changed), changed)
+
+
+def _git_status(root: Path) -> str | None:
+    """``git status --porcelain=v1 -z`` of checkout ``root`` (through GitPython, as
+    MLflow reads git), or None outside git."""
+    try:
+        from git import Repo
+        from git.exc import GitError
+    except ImportError:  # GitPython finds no git executable
+        return None
+    try:
+        with Repo(root) as repo:
+            return repo.git.status("--porcelain=v1", "-z", "--untracked-files=normal")
+    except GitError:
+        return None
 
 
 def provenance_tags(
@@ -119,8 +124,6 @@ def provenance_tags(
     state = git_state()
     prefix = f"mcmr.{kind}_" if reopened else "mcmr."
     tags = {}
-    if not reopened:
-        tags["mlflow.source.git.commit"] = state.commit
     if state.dirty is not None:
         tags[f"{prefix}git_dirty"] = str(state.dirty).lower()
     if state.changed:

@@ -181,6 +181,23 @@ def stage_run(
     if not reopened:
         close_stale_runs(mlflow, exp_id, stage)
     all_tags = run_tags(stage, params_digest, setting or reuse_setting, reopened, tags)
-    with mlflow.start_run(run_id=run_id, experiment_id=exp_id, run_name=run_name):
+    with mlflow.start_run(
+        run_id=run_id, experiment_id=exp_id, run_name=run_name
+    ) as active:
+        if not reopened:
+            all_tags |= _source_commit(active.data.tags)
         mlflow.set_tags(all_tags)
         yield mlflow
+
+
+def _source_commit(tags: dict[str, str]) -> dict[str, str]:
+    """``mlflow.source.git.commit`` of a new run where MLflow's git run context set
+    none: the context reads the checkout of ``sys.argv[0]``, which for a stage
+    (``python -m stages.<stage>``) is this checkout, but not for a process started
+    from outside it (pytest in ``.venv/``, ``python -c``)."""
+    from mlflow.utils.mlflow_tags import MLFLOW_GIT_COMMIT
+
+    commit = git_commit()
+    if MLFLOW_GIT_COMMIT in tags or commit == "unknown":
+        return {}
+    return {MLFLOW_GIT_COMMIT: commit}

@@ -1,6 +1,11 @@
 """stages.tracking.provenance: the git and DVC-experiment tags of a run."""
 
+import os
+import subprocess
+import sys
+
 from stages.tracking import provenance, runs
+from stages.tracking.store import REPO
 
 
 def test_changed_files_skip_pipeline_outputs():
@@ -67,7 +72,6 @@ def test_provenance_tags_of_a_dvc_experiment(monkeypatch):
     monkeypatch.setattr(provenance, "git_state", lambda: state)
     env = {"DVC_EXP_NAME": "lr-002", "DVC_EXP_BASELINE_REV": "ba5e"}
     assert provenance.provenance_tags("train", False, env) == {
-        "mlflow.source.git.commit": "c0ffee",
         "mcmr.git_dirty": "true",
         "mcmr.git_changed": "params.yaml",
         "mcmr.dvc_exp_name": "lr-002",
@@ -83,7 +87,6 @@ def test_provenance_tags_of_a_dvc_experiment(monkeypatch):
     plain = provenance.GitState("c0ffee", False, ())
     monkeypatch.setattr(provenance, "git_state", lambda: plain)
     assert provenance.provenance_tags("train", False, {}) == {
-        "mlflow.source.git.commit": "c0ffee",
         "mcmr.git_dirty": "false",
     }
 
@@ -105,3 +108,48 @@ def test_run_carries_commit_dirty_and_dvc_experiment(store, monkeypatch):
     assert tags["mcmr.dvc_exp_baseline"] == "f" * 40
     assert tags["mcmr.evaluate_dvc_exp_name"] == "exp-def34"
     assert tags["mcmr.evaluate_git_dirty"] == str(state.dirty).lower()
+    # pytest's sys.argv[0] lies in .venv/, which git ignores: MLflow's git run context
+    # resolves no commit, stage_run sets the checkout's
+    assert "mlflow.source.git.branch" not in tags
+
+
+PROBE = """\
+from stages.tracking.runs import stage_run
+
+with stage_run("t_git_context", "s", "train@s", "h1", setting="s") as m:
+    print(m.active_run().info.run_id)
+"""
+
+
+def test_python_m_entry_point_gets_mlflows_git_context(store, tmp_path):
+    """A stage runs as ``python -m stages.<stage>``: sys.argv[0] is the module's file,
+    so MLflow's git run context finds its checkout and sets the standard tags. Here
+    the entry point is in a checkout of its own, whose commit differs from this
+    one's (which stage_run would set)."""
+    client, _ = store
+    probe = tmp_path / "probe"
+    (probe / "entry").mkdir(parents=True)
+    (probe / "entry" / "__init__.py").write_text("")
+    (probe / "entry" / "main.py").write_text(PROBE)
+    env = dict(os.environ, PYTHONPATH=str(REPO), OMP_NUM_THREADS="1")
+    env |= {"GIT_AUTHOR_NAME": "t", "GIT_AUTHOR_EMAIL": "t@x.invalid"}
+    env |= {"GIT_COMMITTER_NAME": "t", "GIT_COMMITTER_EMAIL": "t@x.invalid"}
+    for args in (["init", "-q", "-b", "probe"], ["add", "-A"], ["commit", "-qm", "p"]):
+        subprocess.run(["git", *args], cwd=probe, env=env, check=True)
+    head = subprocess.run(
+        ["git", "rev-parse", "HEAD"], cwd=probe, capture_output=True, text=True
+    ).stdout.strip()
+    out = subprocess.run(
+        [sys.executable, "-m", "entry.main"],
+        cwd=probe,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert out.returncode == 0, out.stderr[-3000:]
+    tags = client.get_run(out.stdout.split()[-1]).data.tags
+    assert tags["mlflow.source.name"] == str(probe / "entry" / "main.py")
+    assert tags["mlflow.source.git.commit"] == head
+    assert tags["mlflow.source.git.branch"] == "probe"
+    assert tags["mcmr.git_commit"] != head  # this checkout's, from stage_run
