@@ -13,7 +13,7 @@ accuracy: each image rendered with each
 meanshape forced (one-hot weights, deformation and GT camera kept), the best-fitting
 meanshape (mask IoU) taken as its choice. Also prints the peak RSS and thread count.
 ``--image-size`` re-crops the setting's data at another size into OUT first (the
-other params keep the profile's values). The numbers on issue 4 come from this script.
+other params keep the profile's values).
 """
 
 from __future__ import annotations

@@ -334,7 +334,7 @@ def test_a_setting_is_not_a_replica():
 
 
 def test_the_claims_settings_run_three_seeds_each():
-    # issue 18: Table 4's pairs, Table 5's rows and the 2-class selection, 3 seeds
+    # Table 4's pairs, Table 5's rows and the 2-class selection, 3 seeds each
     from pipeline.settings import seed_runs
     from pipeline.tables.specs import (
         MEANSHAPE_CLAIMS,

@@ -60,7 +60,7 @@ def test_crop_square_zero_outside_and_identity():
 
 
 def test_crop_square_is_the_preprocessing_crop():
-    """The PIL calls preprocessing used before the crop got one home."""
+    """The crop written out as plain PIL calls: the reference for crop_square."""
     rng = np.random.default_rng(0)
     pil = Image.fromarray(rng.integers(0, 256, (H, W, 3), dtype=np.uint8), mode="RGB")
     mask = Image.fromarray(rect(3, 4, 30, 25).astype(np.uint8), mode="L")

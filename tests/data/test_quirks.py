@@ -1,4 +1,4 @@
-"""The real releases' known quirks (issue 15, item 5), written by the fixture generator:
+"""The real releases' known quirks, written by the fixture generator:
 the importers get through them under the default ``on_bad_record: error``, count each
 case by reason in ``meta.json``, and keep real corruption an error naming file,
 record and field."""

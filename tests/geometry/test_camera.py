@@ -15,13 +15,13 @@ from pipeline.geometry import (
 
 
 def _crop_camera_naive(s, t, box):
-    """crop_camera as written before the merge (b376c79): the preprocess numbers."""
+    """crop_camera written out on its own terms: the preprocess numbers."""
     side = (box[:, 2] - box[:, 0]).clamp_min(1e-6)[:, None]
     return 2.0 * s / side, 2.0 * (t - box[:, :2]) / side - 1.0
 
 
 def _whole_image_naive(s, t, height, width):
-    """The generator's pixel_camera_to_ndc as written before the merge (b376c79)."""
+    """The generator's pixel camera to NDC, written out on its own terms."""
     size = t.new_tensor([width, height])
     return 2.0 * s / size, 2.0 * t / size - 1.0
 

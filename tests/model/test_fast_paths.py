@@ -89,7 +89,7 @@ def test_deform_parameters_keep_their_names_and_count():
 
 
 def _texture_reference(dec: TextureDecoder, f_tex: torch.Tensor) -> torch.Tensor:
-    """The decoder written out of place, as before the in-place activations."""
+    """The decoder written out of place: the reference for the in-place activations."""
     x = f_tex.contiguous(memory_format=torch.channels_last)
     blocks = dec.blocks()
     for i, b in enumerate(blocks):
