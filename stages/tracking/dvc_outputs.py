@@ -92,11 +92,20 @@ def _hash_db(path: Path) -> Iterator[tuple[Any, Any, Any]]:
         yield repo.cache.local, repo.fs, repo.dvcignore
 
 
+SOURCE_TYPE = "dvc"  # the datasets' source_type
+
+
 @functools.cache
-def _dvc_source_class() -> type:
-    """:class:`mlflow.data.dataset_source.DatasetSource` of a DVC output (built on
-    first use: importing mlflow takes seconds, and tools import this module)."""
+def dvc_dataset_source() -> type:
+    """The :class:`mlflow.data.dataset_source.DatasetSource` of a DVC output,
+    registered with MLflow's dataset-source registry (once per process), so that
+    ``mlflow.data.get_source(dataset_input)`` gives it back from a logged run.
+
+    A process that reads runs calls this before ``get_source``. Built on first use:
+    importing mlflow takes seconds, and tools import this package.
+    """
     from mlflow.data.dataset_source import DatasetSource
+    from mlflow.data.dataset_source_registry import register_dataset_source
 
     class DvcDatasetSource(DatasetSource):
         """A DVC output at a git revision (``dvc pull <path>`` / ``dvc get``)."""
@@ -106,18 +115,19 @@ def _dvc_source_class() -> type:
 
         @staticmethod
         def _get_source_type() -> str:
-            return "dvc"
+            return SOURCE_TYPE
 
         def load(self, dst_path=None) -> str:
+            """The output in this workspace (at ``rev``: ``dvc checkout`` there)."""
             return str(Path(self.path).resolve())
 
         @staticmethod
         def _can_resolve(raw_source: Any) -> bool:
-            return False
+            return False  # built from a path and a revision, never from a raw source
 
         @classmethod
         def _resolve(cls, raw_source: Any):
-            raise NotImplementedError
+            raise NotImplementedError(f"{cls.__name__} resolves no raw source")
 
         def to_dict(self) -> dict[str, str]:
             return {"path": self.path, "rev": self.rev}
@@ -126,6 +136,7 @@ def _dvc_source_class() -> type:
         def from_dict(cls, source_dict: dict) -> DvcDatasetSource:
             return cls(source_dict["path"], source_dict.get("rev", ""))
 
+    register_dataset_source(DvcDatasetSource)
     return DvcDatasetSource
 
 
@@ -134,7 +145,8 @@ def log_input_data(mlflow, folder: Path, context: str) -> DvcHash:
 
     The dataset's name is the DVC path (``data/preprocessed/p3d-pointrend``), its
     digest the DVC hash (:func:`dvc_hash`), its source ``{"path", "rev"}`` (source type
-    ``dvc``); the input's tags give its size and file count.
+    ``dvc``, :func:`dvc_dataset_source`); the input's tags give its size and file
+    count.
 
     Args:
         mlflow: the ``mlflow`` module with a run active.
@@ -145,7 +157,7 @@ def log_input_data(mlflow, folder: Path, context: str) -> DvcHash:
 
     found = dvc_hash(folder)
     name = folder.as_posix()
-    source = _dvc_source_class()(name, git_commit())
+    source = dvc_dataset_source()(name, git_commit())
     dataset = MetaDataset(source, name=name, digest=found.md5)
     tags = {"mcmr.size": str(found.size), "mcmr.nfiles": str(found.nfiles)}
     mlflow.log_input(dataset, context=context, tags=tags)

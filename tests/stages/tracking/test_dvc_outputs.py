@@ -182,6 +182,31 @@ def test_input_data_is_an_mlflow_dataset(store, tmp_path, monkeypatch):
     assert tags["mcmr.nfiles"] == "2"
 
 
+def test_the_dvc_source_round_trips_through_mlflows_registry(
+    store, tmp_path, monkeypatch
+):
+    import mlflow
+    from mlflow.data.dataset_source_registry import get_registered_sources
+
+    client, _ = store
+    monkeypatch.chdir(tmp_path)
+    d = _folder(tmp_path).relative_to(tmp_path)
+    with runs.stage_run("t_source", "s", "train@s", "kkk111", setting="s") as m:
+        dvc_outputs.log_input_data(m, d, "train")
+        run_id = m.active_run().info.run_id
+    source_class = dvc_outputs.dvc_dataset_source()
+    assert source_class in get_registered_sources()
+    (inp,) = client.get_run(run_id).inputs.dataset_inputs
+    got = mlflow.data.get_source(inp)  # from the stored JSON, by its source type
+    assert type(got) is source_class
+    assert (got.path, got.rev) == (
+        "data/preprocessed/p3d-pointrend",
+        provenance.git_commit(),
+    )
+    assert source_class.from_json(got.to_json()).to_dict() == got.to_dict()
+    assert dvc_outputs.dvc_dataset_source() is source_class  # registered once
+
+
 def test_checkpoint_is_logged_as_a_pointer(store, tmp_path, monkeypatch):
     import hashlib
 
