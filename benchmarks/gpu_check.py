@@ -362,10 +362,17 @@ def synthetic_birds(sz: Sizes, root: Path) -> Path:
 def _paper_fit(
     folder: Path, out_dir: Path, sz: Sizes, steps: int, device: str, quick: bool
 ):
-    """``fit`` with the paper profile on ``folder``: 2 epochs of ``steps`` steps."""
+    """``fit`` with the paper profile on ``folder``: 2 epochs of ``steps`` steps.
+
+    Returns:
+        The ``TrainResult`` and each epoch's ``train/images_per_s`` as ``fit`` logs
+        it (rank 0; the other ranks log nothing).
+    """
     params = load_params(ROOT / "params.yaml", "paper")
     setting = params.setting("cub_n1")
-    tp = dataclasses.replace(params.train, epochs=2, max_steps_per_epoch=steps)
+    tp = dataclasses.replace(
+        params.train, epochs=2, max_steps_per_epoch=steps, log_every_epochs=1
+    )
     if quick:
         tp = dataclasses.replace(tp, batch_size=sz.batch, num_workers=0)
     pp = params.preprocess
@@ -395,7 +402,9 @@ def _paper_fit(
         model_overrides=sz.overrides,
         progress=False,
     )
-    return fit(job)
+    rates: list[float] = []
+    res = fit(job, log_metrics=lambda m, epoch: rates.append(m["train/images_per_s"]))
+    return res, rates
 
 
 def paper_profile(
@@ -404,10 +413,12 @@ def paper_profile(
     tp = load_params(ROOT / "params.yaml", "paper").train
     _reset_peak(device)
     t0 = time.perf_counter()
-    res = _paper_fit(folder, tmp / "paper", sz, sz.paper_steps, str(device), quick)
+    res, rates = _paper_fit(
+        folder, tmp / "paper", sz, sz.paper_steps, str(device), quick
+    )
     wall = time.perf_counter() - t0
     h = res.history
-    rate = statistics.mean(r["train/images_per_s"] for r in h)
+    rate = statistics.mean(rates)
     batch = sz.batch if quick else tp.batch_size
     out(
         "paper_profile.steps",
@@ -438,9 +449,11 @@ def _ddp_rank(
     )
     torch.set_num_threads(max(1, torch.get_num_threads() // world))
     quick = device == "cpu"
-    res = _paper_fit(Path(folder), Path(tmp) / "ddp", sz, sz.ddp_steps, device, quick)
+    res, rates = _paper_fit(
+        Path(folder), Path(tmp) / "ddp", sz, sz.ddp_steps, device, quick
+    )
     digest = sum(float(v.double().sum()) for v in res.model.state_dict().values())
-    report = {"digest": digest, "history": res.history, "steps": res.steps}
+    report = {"digest": digest, "rates": rates, "steps": res.steps}
     (Path(tmp) / f"ddp_rank{rank}.json").write_text(json.dumps(report))
 
 
@@ -463,8 +476,7 @@ def ddp(sz: Sizes, device: torch.device, folder: Path, tmp: Path) -> None:
     )
     wall = time.perf_counter() - t0
     ranks = [json.loads((tmp / f"ddp_rank{r}.json").read_text()) for r in range(2)]
-    h = ranks[0]["history"]
-    rate = statistics.mean(r["train/images_per_s"] for r in h)
+    rate = statistics.mean(ranks[0]["rates"])
     batch = sz.batch if device.type == "cpu" else 16
     same = ranks[0]["digest"] == ranks[1]["digest"]
     out(

@@ -19,8 +19,11 @@ DataLoader generator from ``(seed, epoch)`` (and the rank), and datasets with
 start and ``(seed, e)``. Checkpoints are written atomically at every epoch end, so a
 run killed at any point and resumed ends with bit-identical weights (CPU,
 ``train.deterministic`` true or "strict", same thread count; on CUDA only "strict"
-promises it, see :func:`pipeline.determinism.deterministic_flags`). A NaN/inf loss
-raises :class:`pipeline.losses.NonFiniteLossError`; the last good checkpoint stays.
+promises it, see :func:`pipeline.determinism.deterministic_flags`). The files of
+``out_dir`` hold no wall-clock reading (the throughput ``train/images_per_s`` goes
+to ``log_metrics`` only), so two such runs write byte-identical files. A NaN/inf
+loss raises :class:`pipeline.losses.NonFiniteLossError`; the last good checkpoint
+stays.
 
 Distributed: under ``torchrun`` (``WORLD_SIZE > 1``) the process group is initialised
 from the environment (NCCL on CUDA, gloo on CPU) with ``train.dist_timeout_s`` as
@@ -332,7 +335,9 @@ def fit(
 
     Args:
         job: what to train, on which data and device, and where to write it.
-        log_metrics: called as ``log_metrics(metrics, epoch)`` on rank 0.
+        log_metrics: called as ``log_metrics(metrics, epoch)`` on rank 0, with the
+            epoch's history row and ``train/images_per_s``, the wall-clock
+            throughput that the history and the checkpoint leave out.
         log_artifact: called with each artifact file (meshes, render grids) on rank 0.
 
     Returns:
@@ -477,7 +482,7 @@ def _train(
             optimizer = _subdivide(model, schedule.end_level, tp)
             net = wrap_ddp(model, ctx.world, ctx.device)
         loader = _epoch_loader(data, epoch, tp, ctx)
-        metrics, step = _train_epoch(
+        metrics, step, images_per_s = _train_epoch(
             net, model, criterion, optimizer, loader, step, epoch, flip, tp, ctx
         )
         if ctx.world > 1:
@@ -500,6 +505,7 @@ def _train(
             }
         )
         if ctx.is_main:
+            _log_epoch(history[-1], {"train/images_per_s": images_per_s}, tp, ctx)
             artifacts += _end_epoch(
                 model, criterion, optimizer, data, history, tp, params_dict, ctx
             )
@@ -570,12 +576,12 @@ def _train_epoch(
     flip_predictions: bool,
     tp: TrainParams,
     ctx: _RunContext,
-) -> tuple[dict[str, float], int]:
+) -> tuple[dict[str, float], int, float]:
     """One epoch of optimizer steps (at most ``tp.max_steps_per_epoch``).
 
     Returns:
-        The epoch's ``train/*`` metrics (averaged over steps and ranks) and the step
-        count after it.
+        The epoch's ``train/*`` metrics (averaged over steps and ranks), the step
+        count after it, and the throughput in images per second (all ranks).
     """
     n_steps = len(loader)
     if tp.max_steps_per_epoch > 0:
@@ -626,8 +632,26 @@ def _train_epoch(
         bar.close()
     elapsed = time.perf_counter() - t0
     metrics = _epoch_metrics(sums, iou_sum, seen, max(done, 1), ctx.world)
-    metrics["train/images_per_s"] = seen * ctx.world / max(elapsed, 1e-9)
-    return metrics, step
+    return metrics, step, seen * ctx.world / max(elapsed, 1e-9)
+
+
+def _log_epoch(
+    row: dict[str, Any],
+    timing: Mapping[str, float],
+    tp: TrainParams,
+    ctx: _RunContext,
+) -> None:
+    """Rank 0: ``row`` (the epoch's history entry) and ``timing`` to ``log_metrics``.
+
+    ``timing`` holds wall-clock readings (``train/images_per_s``): they go to the
+    tracker only, never into the history or the checkpoint, which depend on the
+    inputs alone.
+    """
+    done = row["epoch"]
+    log_every = max(tp.log_every_epochs, 1)
+    if ctx.log_metrics is not None and _due(done, log_every, tp.epochs):
+        metrics = {k: v for k, v in row.items() if k != "epoch"}
+        ctx.log_metrics({**metrics, **timing}, done)
 
 
 def _end_epoch(
@@ -640,16 +664,13 @@ def _end_epoch(
     params_dict: dict[str, Any] | None,
     ctx: _RunContext,
 ) -> list[Path]:
-    """Rank 0 after the epoch of ``history[-1]``: log, artifacts, checkpoint, history.
+    """Rank 0 after the epoch of ``history[-1]``: artifacts, checkpoint, history.
 
     Returns:
         The artifact files written (none unless ``tp.artifacts_every_epochs`` is due).
     """
     row = history[-1]
     done = row["epoch"]
-    log_every = max(tp.log_every_epochs, 1)
-    if ctx.log_metrics is not None and _due(done, log_every, tp.epochs):
-        ctx.log_metrics({k: v for k, v in row.items() if k != "epoch"}, done)
     files: list[Path] = []
     if _due(done, tp.artifacts_every_epochs, tp.epochs):
         folder = ctx.out_dir / "artifacts" / f"epoch_{done:04d}"

@@ -94,6 +94,10 @@ def test_two_iteration_smoke(tmp_path):
     assert hist[1]["percept_enabled"] is False
     assert (tmp_path / "history.csv").read_text().startswith("epoch,")
     assert [e for e, _ in logged] == [1, 2] and "train/total" in logged[0][1]
+    # the wall-clock throughput goes to the tracker only, not into the outputs
+    assert all(m["train/images_per_s"] > 0 for _, m in logged)
+    assert not any("train/images_per_s" in h for h in hist + res.history)
+    assert "images_per_s" not in (tmp_path / "history.csv").read_text()
     assert {p.suffix for p in files} == {".obj", ".png"} and all(
         p.is_file() for p in files
     )
@@ -117,6 +121,7 @@ def test_two_iteration_smoke(tmp_path):
         and blob["step"] == 2
     )
     assert set(blob["rng"]) >= {"torch", "numpy", "random", "generator"}
+    assert not any("train/images_per_s" in h for h in blob["history"])
 
 
 def test_checkpoint_version_and_config_mismatch(tmp_path):
@@ -324,12 +329,18 @@ def test_strict_cuda_sets_cublas_workspace_before_cuda_starts(monkeypatch, tmp_p
 
 def test_cpu_training_is_bit_exact_for_the_same_thread_count(tmp_path):
     # What `train.deterministic: true` promises on the CPU (README, "On a GPU").
+    # Guards against a wall-clock reading (a throughput, a time) in the files of
+    # out_dir, which are DVC outputs that must depend on their inputs alone.
     from tests.conftest import repo_params
 
     assert repo_params().train.deterministic is True
     a = run(tmp_path / "a", epochs=1, steps=2, meanshapes=1, subdivision=(3, 3))
     b = run(tmp_path / "b", epochs=1, steps=2, meanshapes=1, subdivision=(3, 3))
     assert _same_state(a.model.state_dict(), b.model.state_dict())
+    for name in ("checkpoint.pt", "history.json", "history.csv"):
+        assert (tmp_path / "a" / name).read_bytes() == (
+            tmp_path / "b" / name
+        ).read_bytes(), name
 
 
 def test_render_grid_png_matches_torchvision_save_image(tmp_path):
