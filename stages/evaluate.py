@@ -31,7 +31,7 @@ from pipeline.settings import (
 )
 from stages.common import DATA, params_or_exit, run_paths
 from stages.tracking.dvc_outputs import log_input_data
-from stages.tracking.runs import stage_run
+from stages.tracking.runs import read_run_ref, stage_run
 
 
 def main(name: str) -> None:
@@ -75,16 +75,14 @@ def main(name: str) -> None:
     with atomic_dir(eval_dir) as tmp:
         write_npz(tmp / "figures.npz", **result.figures)
     write_json(metrics_path, m)
-    # The train run is keyed by the digest it was trained with (an eval-only change keeps it).
-    stamp = model_dir / "params_digest.txt"
-    digest = stamp.read_text().strip() if stamp.exists() else params.digest()
+    ref = read_run_ref(model_dir)  # models/<s>/mlflow_run.json: train's run
     with stage_run(
         experiment_of(seed_base(name, params)),
         name,
         f"evaluate@{name}",
-        digest,
-        reuse_setting=name,
-        tags={"mcmr.setting": name},
+        params.digest(),
+        setting=name,
+        run_id=ref["run_id"] if ref else None,
     ) as mlflow:
         mlflow.log_metrics({f"test.{k}": v for k, v in flat_numbers(m).items()})
         mlflow.log_metric("eval_seconds", seconds)

@@ -1,15 +1,21 @@
 """One MLflow run per stage/setting: open, reopen, tag.
 
-Runs are tagged with the git commit, the DVC stage name and the resolved-params hash; a
-later stage of the same setting (evaluate after train) reopens the run that carries its
-setting tag and params hash.
+Runs are tagged with the git commit, the DVC stage name and the params hash. A later
+stage of the same setting logs into the run its model came from: the train stage writes
+the run's reference (:func:`active_run_ref`) into ``models/<setting>/``
+(:data:`RUN_REF_FILE`), and evaluate reads it (:func:`read_run_ref`) and reopens that
+run by id (``stage_run(..., run_id=...)``), never by a search, which on a shared server
+would find another person's run of the same setting and params.
 
 Tags (``kind`` is the stage name before ``@``, e.g. ``train`` for ``train@cub_n1``):
 
 - ``mcmr.dvc_stage``, ``mcmr.git_commit``, ``mcmr.params_hash``: the stage that created
   the run; never overwritten when a later stage reopens it.
 - ``mcmr.<kind>_stage``, ``mcmr.<kind>_git_commit``: each stage that logged into it.
-- ``mcmr.setting``: the setting the run belongs to (``setting`` or ``reuse_setting``).
+- ``mcmr.setting``: the setting the run belongs to.
+- ``mcmr.train_run_id``: on a run that evaluate started because the run named in
+  :data:`RUN_REF_FILE` is not in this tracking store (models pulled from a DVC remote,
+  or restored from DVC's run cache, trained elsewhere).
 - Provenance (:func:`stages.tracking.provenance.provenance_tags`).
 
 Under torchrun only rank 0 (``RANK``) tracks: on the other ranks :func:`stage_run`
@@ -19,13 +25,20 @@ opens nothing and yields a tracker whose every call does nothing.
 from __future__ import annotations
 
 import contextlib
+import json
 import os
 import sys
 from collections.abc import Iterator
+from pathlib import Path
 
 from stages.tracking.describe import ensure_experiment_tags, experiment_tags
 from stages.tracking.provenance import git_commit, provenance_tags
 from stages.tracking.store import artifact_root, tracking_uri
+
+RUN_REF_FILE = (
+    "mlflow_run.json"  # in models/<setting>/: the run the model was trained in
+)
+TRAIN_RUN_TAG = "mcmr.train_run_id"
 
 
 def is_main_process() -> bool:
@@ -70,29 +83,13 @@ def _quote(value: str) -> str:
     return f"'{value}'"
 
 
-def find_setting_run(
-    mlflow, exp_id: str, setting: str, params_digest: str
-) -> str | None:
-    """Id of the newest active run of ``setting`` with this params hash, or None."""
-    found = mlflow.search_runs(
-        experiment_ids=[exp_id],
-        filter_string=(
-            f"tags.`mcmr.setting` = {_quote(setting)} and "
-            f"tags.`mcmr.params_hash` = {_quote(params_digest)}"
-        ),
-        order_by=["attributes.start_time DESC"],
-        max_results=1,
-        output_format="list",
-    )
-    return found[0].info.run_id if found else None
-
-
 def close_stale_runs(mlflow, exp_id: str, stage: str) -> list[str]:
     """Mark runs that ``stage`` opened and never closed (its process was SIGKILLed or
     the machine went down) as KILLED, so the UI does not show them running forever.
 
-    Only called when the stage opens a new run: DVC's repo lock lets one ``dvc repro``
-    run a stage at a time. Returns the ids of the runs it closed.
+    Only called when the stage opens a new run: in a workspace DVC runs a stage in one
+    process at a time (its outputs' read-write lock). Returns the ids of the runs it
+    closed.
     """
     found = mlflow.search_runs(
         experiment_ids=[exp_id],
@@ -133,27 +130,29 @@ def stage_run(
     run_name: str,
     stage: str,
     params_digest: str,
-    reuse_setting: str | None = None,
+    *,
     tags: dict[str, str] | None = None,
     setting: str | None = None,
+    run_id: str | None = None,
 ) -> Iterator[object]:
-    """Open (or reopen) an MLflow run for a DVC stage.
+    """Open an MLflow run for a DVC stage, or reopen run ``run_id``.
 
-    Train opens ``stage_run(exp, name, f"train@{name}", digest, setting=name)``;
-    evaluate opens ``stage_run(exp, name, f"evaluate@{name}", digest,
-    reuse_setting=name)`` and so logs into the train run.
+    Train opens ``stage_run(exp, name, f"train@{name}", digest, setting=name)`` and
+    writes :func:`active_run_ref` beside its model; evaluate opens ``stage_run(exp,
+    name, f"evaluate@{name}", digest, setting=name, run_id=ref["run_id"])`` with the
+    reference :func:`read_run_ref` reads back, and so logs into the train run.
 
     Args:
-        experiment: experiment name (one per paper table).
+        experiment: experiment name (one per paper table) of a new run.
         run_name: the run's name (the setting or the stage).
         stage: the DVC stage name, e.g. ``train@aerocar_n2``.
-        params_digest: hash of the resolved params.
-        reuse_setting: reopen the newest run tagged with this setting and the same
-            params hash (evaluate logs into its train run); if there is none, a new
-            run tagged with this setting.
+        params_digest: hash of the params the stage reads (``mcmr.params_hash`` of a
+            new run).
         tags: extra tags.
-        setting: tag a new run with this setting (``mcmr.setting``) without looking
-            for an earlier one.
+        setting: the setting the run belongs to (``mcmr.setting``).
+        run_id: the run to log into, in whatever experiment it is. When this tracking
+            store has no such run (or it was deleted), a new run starts in
+            ``experiment``, tagged ``mcmr.train_run_id = run_id``, and stderr says so.
 
     Yields:
         The ``mlflow`` module, with the run active; on a torchrun rank other than 0,
@@ -164,30 +163,78 @@ def stage_run(
         return
     import mlflow
 
-    if setting is not None and reuse_setting is not None and setting != reuse_setting:
-        raise ValueError(f"setting {setting!r} != reuse_setting {reuse_setting!r}")
     mlflow.set_tracking_uri(tracking_uri())
-    exp_id = _experiment_id(mlflow, experiment)
-    run_id = None
-    if reuse_setting is not None:
-        run_id = find_setting_run(mlflow, exp_id, reuse_setting, params_digest)
-        if run_id is None:
+    found = _live_run(mlflow.MlflowClient(), run_id) if run_id else None
+    extra = dict(tags or {})
+    if found is not None:
+        exp_id = found.info.experiment_id
+    else:
+        if run_id:
             print(
-                f"tracking: no run of {reuse_setting!r} with params {params_digest} in "
-                f"{experiment!r}; {stage} starts a new one",
+                f"tracking: MLflow run {run_id} ({RUN_REF_FILE}) is not in this "
+                f"tracking store (a model trained elsewhere: pulled from a DVC remote "
+                f"or restored from DVC's run cache); {stage} starts a new run",
                 file=sys.stderr,
             )
-    reopened = run_id is not None
-    if not reopened:
+            extra[TRAIN_RUN_TAG] = run_id
+        exp_id = _experiment_id(mlflow, experiment)
         close_stale_runs(mlflow, exp_id, stage)
-    all_tags = run_tags(stage, params_digest, setting or reuse_setting, reopened, tags)
+    reopened = found is not None
+    all_tags = run_tags(stage, params_digest, setting, reopened, extra)
     with mlflow.start_run(
-        run_id=run_id, experiment_id=exp_id, run_name=run_name
+        run_id=run_id if reopened else None, experiment_id=exp_id, run_name=run_name
     ) as active:
         if not reopened:
             all_tags |= _source_commit(active.data.tags)
         mlflow.set_tags(all_tags)
         yield mlflow
+
+
+def _live_run(client, run_id: str):
+    """Run ``run_id`` of the tracking store, or None if it has none or deleted it."""
+    from mlflow.exceptions import MlflowException
+
+    try:
+        run = client.get_run(run_id)
+    except MlflowException as e:
+        if e.error_code in ("RESOURCE_DOES_NOT_EXIST", "INVALID_PARAMETER_VALUE"):
+            return None
+        raise
+    return None if run.info.lifecycle_stage == "deleted" else run
+
+
+def active_run_ref() -> dict[str, str]:
+    """The active MLflow run as ``{"run_id", "experiment_id"}``: what the train stage
+    writes to ``models/<setting>/mlflow_run.json`` (:data:`RUN_REF_FILE`; also for an
+    alias setting, which trains nothing), so that evaluate logs into that run.
+
+    Raises:
+        RuntimeError: no run is active.
+    """
+    import mlflow
+
+    run = mlflow.active_run()
+    if run is None:
+        raise RuntimeError("no active MLflow run")
+    return {"run_id": run.info.run_id, "experiment_id": run.info.experiment_id}
+
+
+def read_run_ref(folder: Path) -> dict[str, str] | None:
+    """The run reference :data:`RUN_REF_FILE` in ``folder`` (``models/<setting>/``),
+    or None, with a line on stderr, when there is none or it names no run."""
+    path = folder / RUN_REF_FILE
+    try:
+        ref = json.loads(path.read_text())
+    except (OSError, ValueError):
+        ref = None
+    if (
+        not isinstance(ref, dict)
+        or not ref.get("run_id")
+        or not isinstance(ref["run_id"], str)
+    ):
+        print(f"tracking: {path}: no MLflow run reference", file=sys.stderr)
+        return None
+    return ref
 
 
 def _source_commit(tags: dict[str, str]) -> dict[str, str]:

@@ -91,9 +91,11 @@ def _log_setting() -> str:
         dvc_outputs.log_checkpoint(
             m, Path("models/cub_n1/checkpoint.pt"), "train@cub_n1"
         )
-        run_id = m.active_run().info.run_id
+        ref = runs.active_run_ref()
+    (Path("models/cub_n1") / runs.RUN_REF_FILE).write_text(json.dumps(ref))
+    run_id = runs.read_run_ref(Path("models/cub_n1"))["run_id"]
     with runs.stage_run(
-        "table3", "cub_n1", "evaluate@cub_n1", DIGEST, reuse_setting="cub_n1"
+        "table3", "cub_n1", "evaluate@cub_n1", DIGEST, setting="cub_n1", run_id=run_id
     ) as m:
         m.log_metrics({"test.mask_iou_pred_cam": 0.7})
         m.log_artifact("cub_n1.json", artifact_path="evaluation")
@@ -184,6 +186,17 @@ def test_setting_run_arrives_as_in_the_embedded_store(
     stored = sorted(p.name for p in served.rglob("*") if p.is_file())
     assert stored == ["checkpoint.json", "cub_n1.json", "meanshape_0.obj"]
     assert not (tmp_path / "work" / "mlartifacts").exists()
+
+
+def test_a_run_the_server_lacks_gives_a_new_run(server, store_env, capsys):
+    srv, _ = server
+    client = store_env(srv.url)
+    with runs.stage_run(
+        "table3", "cub_n14", "evaluate@cub_n14", DIGEST, run_id="0" * 32
+    ) as m:
+        new_id = m.active_run().info.run_id
+    assert "0" * 32 in capsys.readouterr().err
+    assert client.get_run(new_id).data.tags["mcmr.train_run_id"] == "0" * 32
 
 
 def test_tables_stage_against_the_server(server, store_env, tmp_path, monkeypatch):

@@ -35,8 +35,14 @@ def store(tmp_path_factory):
                 ) as m:
                     m.log_params({"setting": name})
                     m.log_metric("loss", 0.5, step=0)
+                    ref = runs.active_run_ref()
                 with runs.stage_run(
-                    exp, name, f"evaluate@{name}", "0123abcd", reuse_setting=name
+                    exp,
+                    name,
+                    f"evaluate@{name}",
+                    "0123abcd",
+                    setting=name,
+                    run_id=ref["run_id"],
                 ) as m:
                     m.log_metric("mask_iou_pred_cam", 0.6)
         describe.describe_experiments(CAPTIONS, {"cub_n1": "one meanshape"})

@@ -98,7 +98,9 @@ def test_run_carries_commit_dirty_and_dvc_experiment(store, monkeypatch):
     with runs.stage_run("t_prov", "s", "train@s", "ggg777", setting="s") as m:
         run_id = m.active_run().info.run_id
     monkeypatch.setenv("DVC_EXP_NAME", "exp-def34")  # evaluate in a later experiment
-    with runs.stage_run("t_prov", "s", "evaluate@s", "ggg777", reuse_setting="s"):
+    with runs.stage_run(
+        "t_prov", "s", "evaluate@s", "ggg777", setting="s", run_id=run_id
+    ):
         pass
     tags = client.get_run(run_id).data.tags
     state = provenance.git_state()

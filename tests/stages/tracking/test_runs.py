@@ -1,4 +1,8 @@
-"""stages.tracking.runs: run tags, and evaluate reopening the train run."""
+"""stages.tracking.runs: run tags, and evaluate logging into the run named beside its
+model."""
+
+import json
+from pathlib import Path
 
 import pytest
 
@@ -33,25 +37,45 @@ def test_new_run_has_tags_and_local_artifacts(store):
     assert list((root / "mlartifacts" / "t_new").rglob("cfg.json"))
 
 
-def test_reuse_setting_reopens_train_run(store):
-    client, _ = store
-    with runs.stage_run(
-        "t_reuse", "aerocar_n2", "train@aerocar_n2", "bbb222", setting="aerocar_n2"
-    ) as m:
+def _train(experiment: str, name: str, models: Path, digest: str) -> str:
+    """What train@<name> does: a run, its reference written beside the model."""
+    with runs.stage_run(experiment, name, f"train@{name}", digest, setting=name) as m:
         m.log_metric("loss", 0.5, step=0)
-        train_id = m.active_run().info.run_id
+        ref = runs.active_run_ref()
+    (models / name).mkdir(parents=True, exist_ok=True)
+    (models / name / runs.RUN_REF_FILE).write_text(json.dumps(ref))
+    assert ref["experiment_id"] == m.get_run(ref["run_id"]).info.experiment_id
+    return ref["run_id"]
+
+
+def _evaluate(experiment: str, name: str, models: Path, digest: str) -> str:
+    """What evaluate@<name> does (stages/evaluate.py)."""
+    ref = runs.read_run_ref(models / name)
     with runs.stage_run(
-        "t_reuse",
-        "aerocar_n2",
-        "evaluate@aerocar_n2",
-        "bbb222",
-        reuse_setting="aerocar_n2",
+        experiment,
+        name,
+        f"evaluate@{name}",
+        digest,
+        setting=name,
+        run_id=ref["run_id"] if ref else None,
         tags={"extra": "x"},
     ) as m:
         m.log_metric("iou3d_surface", 0.6)
-        eval_id = m.active_run().info.run_id
+        return m.active_run().info.run_id
+
+
+def test_evaluate_reopens_the_run_named_beside_its_model(store, tmp_path, capsys):
+    """Another person's newer run of the same setting and params (a shared server)
+    is not the one evaluate logs into: the reference names the run."""
+    client, _ = store
+    train_id = _train("t_ref", "aerocar_n2", tmp_path / "models", "bbb222")
+    theirs = _train("t_ref", "aerocar_n2", tmp_path / "their_models", "bbb222")
+    tags = client.get_run(theirs).data.tags
+    assert (tags["mcmr.setting"], tags["mcmr.params_hash"]) == ("aerocar_n2", "bbb222")
+    eval_id = _evaluate("t_ref", "aerocar_n2", tmp_path / "models", "bbb222")
     assert eval_id == train_id
-    assert len(_runs(client, "t_reuse")) == 1
+    assert capsys.readouterr().err == ""
+    assert len(_runs(client, "t_ref")) == 2
     run = client.get_run(train_id)
     assert run.info.status == "FINISHED"
     assert set(run.data.metrics) == {"loss", "iou3d_surface"}
@@ -60,29 +84,54 @@ def test_reuse_setting_reopens_train_run(store):
     assert tags["mcmr.evaluate_stage"] == "evaluate@aerocar_n2"
     assert tags["mcmr.evaluate_git_commit"] == provenance.git_commit()
     assert tags["extra"] == "x"
+    assert set(client.get_run(theirs).data.metrics) == {"loss"}
 
 
-def test_other_params_hash_makes_new_run(store):
+def test_evaluate_reopens_the_run_in_its_own_experiment(store, tmp_path):
     client, _ = store
-    with runs.stage_run(
-        "t_hash", "auto4_n4", "train@auto4_n4", "ccc333", setting="auto4_n4"
-    ) as m:
-        first = m.active_run().info.run_id
-    with runs.stage_run(
-        "t_hash", "auto4_n4", "evaluate@auto4_n4", "ddd444", reuse_setting="auto4_n4"
-    ) as m:
-        second = m.active_run().info.run_id
-    assert second != first
-    assert len(_runs(client, "t_hash")) == 2
-    tags = client.get_run(second).data.tags
-    assert tags["mcmr.params_hash"] == "ddd444"
+    train_id = _train("t_ref_home", "cub_n1", tmp_path / "models", "ccc333")
+    assert _evaluate("t_ref_moved", "cub_n1", tmp_path / "models", "ccc333") == train_id
+    assert client.get_experiment_by_name("t_ref_moved") is None
+
+
+def test_a_run_this_store_lacks_gives_a_new_run_that_names_it(store, tmp_path, capsys):
+    """Models pulled from a DVC remote (or restored from DVC's run cache) name a run
+    of another tracking store."""
+    client, _ = store
+    models = tmp_path / "models"
+    (models / "auto4_n4").mkdir(parents=True)
+    elsewhere = {"run_id": "f" * 32, "experiment_id": "7"}
+    (models / "auto4_n4" / runs.RUN_REF_FILE).write_text(json.dumps(elsewhere))
+    new_id = _evaluate("t_ref_gone", "auto4_n4", models, "ddd444")
+    assert "f" * 32 in capsys.readouterr().err
+    tags = client.get_run(new_id).data.tags
+    assert tags["mcmr.train_run_id"] == "f" * 32
     assert tags["mcmr.setting"] == "auto4_n4"
     assert tags["mcmr.dvc_stage"] == "evaluate@auto4_n4"
-    # the other setting, same hash: not reopened either
-    with runs.stage_run(
-        "t_hash", "auto4_n1", "evaluate@auto4_n1", "ccc333", reuse_setting="auto4_n1"
-    ) as m:
-        assert m.active_run().info.run_id not in (first, second)
+    assert tags["mcmr.params_hash"] == "ddd444"
+    # a deleted run counts as gone; a models folder without a reference, too
+    deleted = _train("t_ref_gone", "auto4_n1", models, "eee444")
+    client.delete_run(deleted)
+    again = _evaluate("t_ref_gone", "auto4_n1", models, "eee444")
+    assert again != deleted
+    assert client.get_run(again).data.tags["mcmr.train_run_id"] == deleted
+    bare = _evaluate("t_ref_gone", "auto4_n14", models, "eee444")
+    assert "mcmr.train_run_id" not in client.get_run(bare).data.tags
+    assert "no MLflow run reference" in capsys.readouterr().err
+    assert len(_runs(client, "t_ref_gone")) == 3
+
+
+def test_run_references(tmp_path):
+    with pytest.raises(RuntimeError, match="no active MLflow run"):
+        runs.active_run_ref()
+    assert runs.read_run_ref(tmp_path) is None
+    (tmp_path / runs.RUN_REF_FILE).write_text("{not json")
+    assert runs.read_run_ref(tmp_path) is None
+    (tmp_path / runs.RUN_REF_FILE).write_text('{"run_id": ""}')
+    assert runs.read_run_ref(tmp_path) is None
+    ref = {"run_id": "abc", "experiment_id": "1"}
+    (tmp_path / runs.RUN_REF_FILE).write_text(json.dumps(ref))
+    assert runs.read_run_ref(tmp_path) == ref
 
 
 def test_deleted_experiment_is_restored(store):
@@ -108,12 +157,7 @@ def test_failing_stage_marks_run_failed(store):
     assert m.active_run() is None
 
 
-def test_bad_arguments():
-    with (
-        pytest.raises(ValueError, match="reuse_setting"),
-        runs.stage_run("x", "a", "train@a", "h", reuse_setting="a", setting="b"),
-    ):
-        pass
+def test_a_quote_in_a_looked_up_tag_is_refused():
     with pytest.raises(ValueError, match="quote"):
         runs._quote("it's")
 
