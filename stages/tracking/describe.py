@@ -18,10 +18,15 @@ KIND_TAG = "mlflow.experimentKind"
 KIND = "custom_model_development"  # model training: the UI opens on the runs table
 NOTE_TAG = "mlflow.note.content"  # what the UI shows as the experiment's description
 # Ends every description this module writes: a description without it was edited in
-# the UI and is kept.
+# the UI and is kept. Matched by its wording (:func:`is_generated`), not by the module
+# path it names.
 GENERATED = (
-    "_Written by the pipeline (stages/tracking.py); delete this line to keep an "
-    "edited description._"
+    "_Written by the pipeline (stages/tracking/describe.py); delete this line to keep "
+    "an edited description._"
+)
+_GENERATED_START, _GENERATED_END = (
+    "_Written by the pipeline",
+    "keep an edited description._",
 )
 TABLES_EXPERIMENT = "tables"
 
@@ -112,12 +117,18 @@ def ensure_experiment_tags(
     ):
         todo[KIND_TAG] = KIND
     note = tags.get(NOTE_TAG)
-    ours = note is not None and note.rstrip().endswith(GENERATED)
+    ours = note is not None and is_generated(note)
     if note is None or (description is not None and ours and note != description):
         todo[NOTE_TAG] = experiment_tags(name, description)[NOTE_TAG]
     for key, value in todo.items():
         client.set_experiment_tag(exp_id, key, value)
     return todo
+
+
+def is_generated(note: str) -> bool:
+    """Whether description ``note`` ends in a :data:`GENERATED` line (of any path)."""
+    last = note.rstrip().rsplit("\n", 1)[-1]
+    return last.startswith(_GENERATED_START) and last.endswith(_GENERATED_END)
 
 
 def describe_experiments(

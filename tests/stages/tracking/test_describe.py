@@ -66,3 +66,18 @@ def test_inferred_kind_is_replaced_own_kind_kept(store):
         client, b, "t_kind_b"
     )
     assert describe.ensure_experiment_tags(client, a, "t_kind_a") == {}  # idempotent
+
+
+def test_a_generated_description_is_known_by_its_last_line(store):
+    client, _ = store
+    assert describe.is_generated(describe.experiment_description("table4"))
+    assert not describe.is_generated("my notes")
+    assert not describe.is_generated(f"{describe.GENERATED}\n\nmy notes below it")
+    # the line naming another module path is the pipeline's too: replaced
+    older = "Rows ...\n\n_Written by the pipeline (stages/x.py); delete this line to "
+    older += "keep an edited description._\n"
+    assert describe.is_generated(older)
+    exp = client.create_experiment("table4", tags={describe.NOTE_TAG: older})
+    done = describe.describe_experiments({}, {})
+    assert done["table4"] == describe.experiment_description("table4")
+    assert client.get_experiment(exp).tags[describe.NOTE_TAG] == done["table4"]
