@@ -33,9 +33,13 @@ viewer: $(STAMP)
 	$(BIN)/python -m tools.vendor_viewer
 
 # PROFILE=tiny|cpu|paper switches params.yaml's `profile:` before reproducing.
+# JOBS=N runs up to N stages at a time (tools/repro_parallel.py: each one a
+# `dvc repro --single-item`, the cores split between them, a GPU each where there are
+# GPUs); JOBS=1 is a plain serial `dvc repro`. auto: one a GPU, else one a core (<= 8).
+JOBS ?= auto
 repro: $(STAMP) viewer
 	@if [ -n "$(PROFILE)" ]; then $(BIN)/python -m pipeline profile $(PROFILE); fi
-	PATH="$(CURDIR)/$(BIN):$$PATH" $(BIN)/dvc repro
+	PATH="$(CURDIR)/$(BIN):$$PATH" $(if $(filter 1,$(JOBS)),$(BIN)/dvc repro,$(BIN)/python -m tools.repro_parallel --jobs $(JOBS))
 
 # The seed replicas (params.yaml `seeds:`): the settings the paper's claims compare, twice
 # more, and the claims decided over the seeds (seeds/README.md). Its own pipeline
