@@ -520,8 +520,15 @@ def main(argv: list[str] | None = None) -> int:
     jobs = auto_jobs(cores, gpus) if args.jobs == "auto" else int(args.jobs)
     if jobs < 1:
         parser.error("--jobs must be >= 1")
+    from dvc.exceptions import DvcException
+
     progress = Progress()
-    nodes = read_plan(targets, check_status=not args.launch_all)
+    try:
+        nodes = read_plan(targets, check_status=not args.launch_all)
+    except DvcException as exc:  # a target that names no stage, a broken dvc.yaml
+        progress.close()
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
     todo = sum(n.launch for n in nodes)
     progress.line(
         f"{len(nodes)} stages: {todo} to launch, {len(nodes) - todo} up to date "
