@@ -13,7 +13,6 @@ says what each sets on the CPU and on CUDA (README, "On a GPU").
 from __future__ import annotations
 
 import os
-import sys
 from collections.abc import Iterator
 from contextlib import contextmanager
 
@@ -25,7 +24,6 @@ CUBLAS_WORKSPACE = ":4096:8"
 __all__ = [
     "CUBLAS_WORKSPACE",
     "deterministic_flags",
-    "set_deterministic_algorithms",
     "set_deterministic_env",
 ]
 
@@ -74,6 +72,11 @@ def deterministic_flags(mode: bool | str, device: str | torch.device) -> Iterato
       a deterministic kernel raises, on CUDA the bilinear upsampling's backward),
       deterministic cuDNN without autotuning.
 
+    ``torch.use_deterministic_algorithms`` imports ``torch._inductor.config`` (and
+    ``torch._dynamo``) to keep ``torch.compile``'s copy of the flag in step; a
+    training process imports both anyway, when it builds its first optimizer
+    (``torch.optim.Optimizer.__init__`` is wrapped in ``torch._disable_dynamo``).
+
     Args:
         mode: ``train.deterministic``.
         device: the training device.
@@ -83,36 +86,12 @@ def deterministic_flags(mode: bool | str, device: str | torch.device) -> Iterato
     prev_warn = torch.is_deterministic_algorithms_warn_only_enabled()
     prev_cudnn = (torch.backends.cudnn.deterministic, torch.backends.cudnn.benchmark)
     if mode == "strict":
-        set_deterministic_algorithms(True)
+        torch.use_deterministic_algorithms(True)
         torch.backends.cudnn.deterministic, torch.backends.cudnn.benchmark = True, False
     elif mode is True and device.type == "cpu":
-        set_deterministic_algorithms(True, warn_only=True)
+        torch.use_deterministic_algorithms(True, warn_only=True)
     try:
         yield
     finally:
-        set_deterministic_algorithms(prev_det, warn_only=prev_warn)
+        torch.use_deterministic_algorithms(prev_det, warn_only=prev_warn)
         torch.backends.cudnn.deterministic, torch.backends.cudnn.benchmark = prev_cudnn
-
-
-def set_deterministic_algorithms(mode: bool, *, warn_only: bool = False) -> None:
-    """``torch.use_deterministic_algorithms`` for eager PyTorch, without its import.
-
-    ``torch.use_deterministic_algorithms`` imports ``torch._inductor.config`` (and
-    with it ``torch._dynamo``, about a second of a process's start) to copy the
-    flag into inductor's config, which only ``torch.compile`` reads. Nothing in the
-    pipeline compiles, so outside a process that has imported inductor this sets
-    the eager kernel flag through ``torch.set_deterministic_debug_mode``, the
-    public setter of the same flag that imports nothing; in a process that has,
-    it calls ``torch.use_deterministic_algorithms``, which sets both.
-
-    Args:
-        mode: require deterministic algorithms.
-        warn_only: with ``mode``, warn instead of raising for an op without a
-            deterministic kernel (without ``mode`` the debug-mode setter clears it).
-    """
-    if "torch._inductor.config" in sys.modules:
-        torch.use_deterministic_algorithms(mode, warn_only=warn_only)
-    elif not mode:
-        torch.set_deterministic_debug_mode("default")
-    else:
-        torch.set_deterministic_debug_mode("warn" if warn_only else "error")

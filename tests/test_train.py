@@ -5,7 +5,6 @@ import multiprocessing
 import os
 import signal
 import socket
-import subprocess
 import sys
 import threading
 from pathlib import Path
@@ -217,16 +216,14 @@ def test_meanshape_lr_scale_moves_meanshapes_faster():
 
 
 def _flag_calls(monkeypatch) -> list:
-    import pipeline.determinism as det_mod
-
     calls = []
-    real = det_mod.set_deterministic_algorithms
+    real = torch.use_deterministic_algorithms
 
     def record(mode, *, warn_only=False):
         calls.append((mode, warn_only))
         real(mode, warn_only=warn_only)
 
-    monkeypatch.setattr(det_mod, "set_deterministic_algorithms", record)
+    monkeypatch.setattr(torch, "use_deterministic_algorithms", record)
     return calls
 
 
@@ -248,42 +245,24 @@ def test_deterministic_means_per_device(monkeypatch, mode, device, inside):
 
     calls = _flag_calls(monkeypatch)
     cudnn = torch.backends.cudnn
-    before = (torch.are_deterministic_algorithms_enabled(), cudnn.deterministic)
+
+    def flags():
+        return (
+            torch.are_deterministic_algorithms_enabled(),
+            torch.is_deterministic_algorithms_warn_only_enabled(),
+            cudnn.deterministic,
+        )
+
+    before = flags()
     with deterministic_flags(mode, torch.device(device)):
         assert calls == inside
+        if inside:
+            assert flags()[:2] == inside[0]
         if mode == "strict":
             assert cudnn.deterministic and not cudnn.benchmark
         else:
-            assert cudnn.deterministic == before[1]
-    assert (torch.are_deterministic_algorithms_enabled(), cudnn.deterministic) == before
-
-
-@pytest.mark.parametrize("warn_only", [True, False])
-def test_deterministic_flag_as_torch_sets_it_without_importing_inductor(warn_only):
-    # Guards against the flag costing torch._inductor's import (all of torch._dynamo,
-    # 1.4 s of every train stage) and against it differing from torch's own setter.
-    code = f"""
-import sys, torch
-from pipeline.determinism import set_deterministic_algorithms as det
-det(True, warn_only={warn_only})
-ours = (torch.are_deterministic_algorithms_enabled(),
-        torch.is_deterministic_algorithms_warn_only_enabled())
-print(ours, "torch._inductor" in sys.modules, "torch._dynamo" in sys.modules)
-det(False)
-torch.use_deterministic_algorithms(True, warn_only={warn_only})
-theirs = (torch.are_deterministic_algorithms_enabled(),
-          torch.is_deterministic_algorithms_warn_only_enabled())
-import torch._inductor.config as cfg
-det(False)  # inductor imported: its config follows too
-print(theirs, cfg.deterministic, torch.are_deterministic_algorithms_enabled())
-"""
-    out = subprocess.run(
-        [sys.executable, "-c", code], capture_output=True, text=True, check=True
-    ).stdout.splitlines()
-    assert out == [
-        f"(True, {warn_only}) False False",
-        f"(True, {warn_only}) False False",
-    ], out
+            assert cudnn.deterministic == before[2]
+    assert flags() == before
 
 
 def test_strict_cuda_sets_cublas_workspace_before_cuda_starts(monkeypatch, tmp_path):
