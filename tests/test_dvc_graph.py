@@ -7,7 +7,8 @@ script its ``cmd`` runs and every repository module that script imports, transit
 (function-level imports, ``from pkg import submodule`` and non-empty package
 ``__init__.py`` files included; ``if TYPE_CHECKING:`` blocks not), must lie under one
 of the stage's deps. A code dep (anything outside data/, models/, reports/) under
-which no module of the closure lies is stale.
+which no module of the closure lies is stale. The closure stops at MLflow-only code
+(:data:`MLFLOW_ONLY`), which no stage lists.
 
 The stage expansion and :func:`compare_params` are shared with
 tests/stages/test_repro_tiny.py, which checks the ``params:`` lists against the keys
@@ -32,6 +33,12 @@ DATA_ROOTS = ("data", "models", "reports", "seeds")  # deps there are data, not 
 # The pipeline files: the default one and the seed replicas' (paths from the repo root,
 # wdir: ..). A stage of the second is named as DVC names it, "seeds/dvc.yaml:train@x".
 PIPELINES = ("dvc.yaml", "seeds/dvc.yaml")
+# MLflow-only code: it feeds MLflow and writes nothing DVC tracks (checked by
+# tests/stages/tracking/test_package.py), so no stage output depends on it and no stage
+# lists it in deps: a change to how runs are described or tagged reruns nothing. The
+# one value of it that reaches an output is the run id the train stage writes into
+# models/<s>/mlflow_run.json.
+MLFLOW_ONLY = ("stages/tracking",)
 # load_params reads these for every stage (the profile and its overrides).
 ALWAYS_READ: tuple[str, ...] = ()  # no key is read by every stage
 
@@ -255,8 +262,11 @@ def local_packages(root: Path = ROOT) -> set[str]:
 
 
 @cache
-def import_closure(script: str, root: Path = ROOT) -> Closure:
-    """Transitive closure of repository modules imported by ``script`` (a repo path)."""
+def import_closure(
+    script: str, root: Path = ROOT, stop: tuple[str, ...] = MLFLOW_ONLY
+) -> Closure:
+    """Transitive closure of repository modules imported by ``script`` (a repo path),
+    without the files under ``stop`` and what only they import."""
     local = local_packages(root)
     files: set[str] = set()
     parent: dict[str, str] = {}
@@ -277,6 +287,8 @@ def import_closure(script: str, root: Path = ROOT) -> Closure:
                     unresolved.append(f"{rel}: imports {name}")
                 continue
             trel = target.relative_to(root).as_posix()
+            if covered(trel, stop):
+                continue
             if trel not in files and trel not in parent:
                 parent[trel] = rel
             todo.append(target)
@@ -318,6 +330,9 @@ def deps_problems(stage: Stage, root: Path = ROOT) -> list[str]:
             )
     for d in stage.deps:
         if is_data(d):
+            continue
+        if covered(d, MLFLOW_ONLY):
+            problems.append(f"{stage.name}: dep {d} is MLflow-only (MLFLOW_ONLY)")
             continue
         if not any(covered(f, [d]) for f in closure.files):
             what = (
@@ -465,6 +480,20 @@ def test_editing_the_tables_retrains_nothing():
     assert not hit, f"{tables} is in the deps of {hit}"
 
 
+def test_editing_how_runs_are_tracked_reruns_nothing():
+    describe = _existing("stages/tracking/describe.py")
+    for s in STAGES:
+        assert not covered(describe, s.deps), f"{describe} is in the deps of {s.name}"
+    for g in ("train", "evaluate"):
+        for s in _stages(g):
+            script = script_of(s.cmd).relative_to(ROOT).as_posix()
+            full = import_closure(script, ROOT, ())  # the closure without the stop
+            assert covered(describe, full.files), f"{s.name}: update this test"
+            assert not any(
+                covered(f, MLFLOW_ONLY) for f in import_closure(script).files
+            )
+
+
 def test_editing_camera_py_reruns_the_importers():
     camera = _existing("pipeline/geometry/camera.py")
     for group in ("synth", "import", "preprocess"):
@@ -545,6 +574,29 @@ def test_deps_problems_name_misses_and_stale_deps(tmp_path):
         "run: pkg/geo/cam.py is not in deps (st/run.py -> pkg/geo/cam.py)",
         "run: stale dep pkg/tab.py (nothing imported is in it)",
         "run: stale dep pkg/gone.py (no such path)",
+    ]
+
+
+def test_the_closure_stops_at_mlflow_only_code(tmp_path):
+    root = _tree(
+        tmp_path,
+        {
+            "pkg/__init__.py": "",
+            "pkg/a.py": "",
+            "pkg/for_tracking.py": "",
+            "stages/__init__.py": "",
+            "stages/run.py": "from stages.tracking import runs\nfrom pkg import a\n",
+            "stages/tracking/__init__.py": "",
+            "stages/tracking/runs.py": "from pkg import for_tracking\n",
+        },
+    )
+    assert import_closure("stages/run.py", root).files == {"stages/run.py", "pkg/a.py"}
+    deps = ["stages/run.py", "pkg/a.py"]
+    stage = Stage("run", "run", "python -m stages.run", deps, [], {})
+    assert deps_problems(stage, root) == []
+    listed = stage._replace(deps=[*deps, "stages/tracking"])
+    assert deps_problems(listed, root) == [
+        "run: dep stages/tracking is MLflow-only (MLFLOW_ONLY)"
     ]
 
 
