@@ -217,6 +217,7 @@ stages:
         - eval.global_alignment
         - eval.inception_weights
         - eval.qualitative_count
+        - train.cpu_threads
       outs:
         - reports/eval/${key}
       metrics:
@@ -236,7 +237,7 @@ stages:
       - pipeline/perf.py
       - pipeline/settings.py
       - models/auto4_n4   # PERF_SETTING in pipeline/settings.py
-    params: [eval.latency_repeats]
+    params: [eval.latency_repeats, train.cpu_threads]
     metrics:
       - reports/perf.json:
           cache: false

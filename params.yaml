@@ -69,6 +69,10 @@ train:
   # device or an error naming the op without a deterministic kernel; false: seeded only
   deterministic: true
   num_workers: 0
+  # CPU threads of each train, evaluate and perf stage. Bit-exact CPU results hold for
+  # one count only, so it is fixed here rather than taken from the machine: run stages
+  # side by side for speed (`make repro JOBS=N`). 0 = torch's default (OMP_NUM_THREADS).
+  cpu_threads: 1
   log_every_epochs: 1
   artifacts_every_epochs: 2
   amp_bf16: false

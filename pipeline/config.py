@@ -202,6 +202,9 @@ class TrainParams(_Section):
     # bit-exact, or an error naming the op without a deterministic kernel)
     deterministic: Literal[False, True, "strict"]
     num_workers: int
+    # intra-op CPU threads of the train, evaluate and perf stages (0 = torch's default,
+    # from OMP_NUM_THREADS or the cores); CPU results are bit-exact for one count only
+    cpu_threads: int
     log_every_epochs: int
     artifacts_every_epochs: int
     amp_bf16: bool

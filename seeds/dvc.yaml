@@ -109,6 +109,7 @@ stages:
         - eval.global_alignment
         - eval.inception_weights
         - eval.qualitative_count
+        - train.cpu_threads
       outs:
         - seeds/eval/${key}
       metrics:

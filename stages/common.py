@@ -72,6 +72,14 @@ def params_or_exit(path: Path = PARAMS) -> Params:
     return params
 
 
+def set_cpu_threads(n: int) -> None:
+    """torch's intra-op CPU threads = ``n`` (``train.cpu_threads``); 0 leaves the default."""
+    if n > 0:
+        import torch
+
+        torch.set_num_threads(n)
+
+
 def stage_id(argv: list[str] | None = None) -> str:
     """``<module>@<arg>@...`` of this process, e.g. ``stages.train@cub_n1``."""
     argv = sys.argv if argv is None else argv

@@ -29,7 +29,7 @@ from pipeline.settings import (
     seed_base,
     uses_imagenet,
 )
-from stages.common import DATA, params_or_exit, run_paths
+from stages.common import DATA, params_or_exit, run_paths, set_cpu_threads
 from stages.tracking.dvc_outputs import log_input_data
 from stages.tracking.runs import read_run_ref, stage_run
 
@@ -44,6 +44,7 @@ def main(name: str) -> None:
         )
         raise SystemExit(2)
     params = params_or_exit()
+    set_cpu_threads(params.train.cpu_threads)
     setting = params.setting(name)
     paths = run_paths(name, is_replica(name, params))
     metrics_path, eval_dir, model_dir = paths.metrics, paths.eval, paths.model

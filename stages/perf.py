@@ -15,13 +15,14 @@ from pipeline.atomic import write_json
 from pipeline.checkpoint import load_model
 from pipeline.perf import cpu_model, measure_performance
 from pipeline.settings import PERF_SETTING, read_alias
-from stages.common import MODELS, REPORTS, params_or_exit
+from stages.common import MODELS, REPORTS, params_or_exit, set_cpu_threads
 
 OUT = REPORTS / "perf.json"
 
 
 def main() -> None:
     params = params_or_exit()
+    set_cpu_threads(params.train.cpu_threads)
     repeats = params.eval.latency_repeats
     model_dir = MODELS / PERF_SETTING
     if read_alias(model_dir) is not None:

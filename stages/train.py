@@ -38,7 +38,7 @@ from pipeline.settings import (
     write_alias,
 )
 from pipeline.train import TrainJob, fit
-from stages.common import DATA, SCRATCH, params_or_exit, run_paths
+from stages.common import DATA, SCRATCH, params_or_exit, run_paths, set_cpu_threads
 from stages.launch import exit_with_launcher, is_main_rank, relaunch, wants_torchrun
 from stages.tracking.dvc_outputs import log_checkpoint, log_input_data
 from stages.tracking.runs import stage_run
@@ -97,6 +97,7 @@ def folder_md5(folder: Path) -> str:
 
 def main(name: str) -> None:
     params = params_or_exit()
+    set_cpu_threads(params.train.cpu_threads)
     setting = params.setting(name)
     replica = is_replica(name, params)
     paths = run_paths(name, replica)
