@@ -17,7 +17,7 @@ Resources: each job gets ``OMP_NUM_THREADS = MKL_NUM_THREADS = max(1, cores // N
 GPUs are ``CUDA_VISIBLE_DEVICES`` when it is set (so it also overrides the count),
 else those ``nvidia-smi -L`` lists; with GPUs each job gets its own
 (``CUDA_VISIBLE_DEVICES``, the least loaded), and a stage whose params give
-``train.nproc_per_node > 1`` (after its ``profiles`` override) takes that many GPUs
+``train.nproc_per_node > 1`` (params.yaml, as DVC records it) takes that many GPUs
 and as many of the N slots. ``--jobs auto``: one job a GPU, else one a core, at most
 ``MAX_AUTO_JOBS``.
 
@@ -63,28 +63,19 @@ class Node:
 
 
 def nproc_per_node(stage) -> int:
-    """``train.nproc_per_node`` as a DVC stage's params give it, profile applied.
+    """``train.nproc_per_node`` as a DVC stage's params give it.
 
     Args:
-        stage: a ``dvc.stage.PipelineStage``; its ``params:`` must list ``train`` (or
-            ``train.nproc_per_node``) and, for the override, ``profile`` and
-            ``profiles``.
+        stage: a ``dvc.stage.PipelineStage``; its ``params:`` list ``train`` (or
+            ``train.nproc_per_node``) when it launches that many processes.
 
     Returns:
         The value, 1 when the stage's params do not have it.
     """
     for dep in stage.params:
-        values = dep.read_params(flatten=False)
-        train = values.get("train")
-        if not isinstance(train, dict) or "nproc_per_node" not in train:
-            continue
-        nproc = train["nproc_per_node"]
-        profiles = values.get("profiles")
-        if isinstance(profiles, dict) and "profile" in values:
-            nproc = (profiles.get(values["profile"]) or {}).get(
-                "train.nproc_per_node", nproc
-            )
-        return int(nproc)
+        train = dep.read_params(flatten=False).get("train")
+        if isinstance(train, dict) and "nproc_per_node" in train:
+            return int(train["nproc_per_node"])
     return 1
 
 

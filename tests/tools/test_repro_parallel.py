@@ -172,16 +172,12 @@ def test_a_killed_runner_leaves_no_half_written_output_and_a_rerun_finishes(
 
 
 def test_threads_are_split_and_each_job_gets_its_own_gpus(tmp_path):
-    params = {
-        "profile": "big",
-        "profiles": {"small": {}, "big": {"train.nproc_per_node": 2}},
-        "train": {"nproc_per_node": 1, "lr": 0.1},
-    }
+    params = {"train": {"nproc_per_node": 2, "lr": 0.1}}
     stages = {
         "prep": {"foreach": [1, 2], "do": stage("prep${item}", 1.5)},
         "train": {
             "foreach": ["x"],
-            "do": stage("train${item}", 1.5, params=["profile", "profiles", "train"]),
+            "do": stage("train${item}", 1.5, params=["train"]),
         },
     }
     repo = toy(tmp_path / "gpus", stages, params)
@@ -191,7 +187,7 @@ def test_threads_are_split_and_each_job_gets_its_own_gpus(tmp_path):
     threads = str(max(1, cpu_count() // 3))
     for seen in recs.values():
         assert seen["OMP_NUM_THREADS"] == seen["MKL_NUM_THREADS"] == threads
-    assert len(recs["trainx"]["CUDA_VISIBLE_DEVICES"].split(",")) == 2  # the profile's
+    assert len(recs["trainx"]["CUDA_VISIBLE_DEVICES"].split(",")) == 2  # nproc_per_node
     for n1, r1 in recs.items():
         for n2, r2 in recs.items():
             if n1 < n2 and r1["start"] < r2["end"] and r2["start"] < r1["end"]:
