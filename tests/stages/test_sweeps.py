@@ -18,6 +18,8 @@ import mlflow
 import pytest
 import yaml
 
+from pipeline.config import apply_preset, load_presets
+
 ROOT = Path(__file__).resolve().parents[2]
 BIN = Path(sys.executable).parent
 SETTINGS = ("aerocar_n1", "cub_n1")  # one per dataset
@@ -52,8 +54,10 @@ def swept(tmp_path_factory):
         if (ROOT / f).is_file() and not f.startswith("reports/"):
             (dst / f).parent.mkdir(parents=True, exist_ok=True)
             shutil.copy2(ROOT / f, dst / f)
-    raw = yaml.safe_load((dst / "params.yaml").read_text())
-    raw["profile"] = "tiny"
+    presets = load_presets(dst / "profiles.yaml")
+    raw = yaml.safe_load(
+        apply_preset((dst / "params.yaml").read_text(), presets, "tiny")
+    )
     raw["settings"] = {k: raw["settings"][k] for k in SETTINGS}
     # the seed replicas of the dropped settings go too (not run: another pipeline)
     raw["seeds"] = {
