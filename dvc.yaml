@@ -127,7 +127,6 @@ stages:
         - stages/train.py
         - stages/launch.py
         - stages/common.py
-        - stages/tracking.py
         - pipeline/atomic.py
         - pipeline/checkpoint.py
         - pipeline/config.py
@@ -185,7 +184,6 @@ stages:
       deps:
         - stages/evaluate.py
         - stages/common.py
-        - stages/tracking.py
         - pipeline/atomic.py
         - pipeline/checkpoint.py
         - pipeline/config.py
@@ -247,7 +245,6 @@ stages:
     deps:
       - stages/tables.py
       - stages/common.py
-      - stages/tracking.py
       - pipeline/atomic.py
       - pipeline/config.py
       - pipeline/reports.py

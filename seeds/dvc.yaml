@@ -18,7 +18,6 @@ stages:
         - stages/train.py
         - stages/launch.py
         - stages/common.py
-        - stages/tracking.py
         - pipeline/atomic.py
         - pipeline/checkpoint.py
         - pipeline/config.py
@@ -77,7 +76,6 @@ stages:
       deps:
         - stages/evaluate.py
         - stages/common.py
-        - stages/tracking.py
         - pipeline/atomic.py
         - pipeline/checkpoint.py
         - pipeline/config.py
@@ -122,7 +120,6 @@ stages:
     deps:
       - stages/claims.py
       - stages/common.py
-      - stages/tracking.py
       - pipeline/atomic.py
       - pipeline/config.py
       - pipeline/settings.py
