@@ -41,7 +41,7 @@ from pipeline.train import TrainJob, fit
 from stages.common import DATA, SCRATCH, params_or_exit, run_paths, set_cpu_threads
 from stages.launch import exit_with_launcher, is_main_rank, relaunch, wants_torchrun
 from stages.tracking.dvc_outputs import log_checkpoint, log_input_data
-from stages.tracking.runs import stage_run
+from stages.tracking.runs import RUN_REF_FILE, active_run_ref, stage_run
 
 # The params the train stage reads, as dvc.yaml lists them (``${key}`` = the setting,
 # ``${item.dataset}`` = its dataset; the seeds pipeline reads ``seeds.`` for ``settings.``);
@@ -121,7 +121,7 @@ def main(name: str) -> None:
             mlflow.log_params({"alias_of": twin, "pretrained_used": False})
             with atomic_dir(out) as tmp:
                 write_alias(tmp, twin)
-                write_json(tmp / RUN_FILE, run_ref(mlflow))
+                write_json(tmp / RUN_REF_FILE, active_run_ref())
         write_json(plots, [])
         print(
             f"train@{name}: same run as {twin} (no ImageNet weights); nothing to train"
@@ -196,7 +196,7 @@ def main(name: str) -> None:
         )
         if main_rank:
             mlflow.log_params({"resumed_from_epoch": result.resumed_from})
-            _publish(scratch, out, result, run_ref(mlflow))
+            _publish(scratch, out, result, active_run_ref())
             log_checkpoint(mlflow, out / result.checkpoint.name, f"train@{name}")
     if not main_rank:
         return
@@ -210,15 +210,6 @@ def main(name: str) -> None:
     print(
         f"train@{name}: {result.epochs} epochs, {result.steps} steps, level {result.level}"
     )
-
-
-RUN_FILE = "mlflow_run.json"  # in models/<setting>/: the MLflow run that trained it
-
-
-def run_ref(mlflow) -> dict[str, str]:
-    """The active MLflow run, as evaluate finds it again: ``{run_id, experiment_id}``."""
-    info = mlflow.active_run().info
-    return {"run_id": info.run_id, "experiment_id": info.experiment_id}
 
 
 def _prepare(scratch: Path) -> None:
@@ -248,7 +239,7 @@ def _publish(scratch: Path, out: Path, result, run: dict[str, str]) -> None:
             tmp / "train_summary.json",
             {"epochs": result.epochs, "steps": result.steps, "level": result.level},
         )
-        write_json(tmp / RUN_FILE, run)
+        write_json(tmp / RUN_REF_FILE, run)
     shutil.rmtree(scratch, ignore_errors=True)
     if scratch.parent.is_dir() and not any(scratch.parent.iterdir()):
         scratch.parent.rmdir()
