@@ -35,9 +35,8 @@ from stages.tracking.describe import ensure_experiment_tags, experiment_tags
 from stages.tracking.provenance import git_commit, provenance_tags
 from stages.tracking.store import artifact_root, tracking_uri
 
-RUN_REF_FILE = (
-    "mlflow_run.json"  # in models/<setting>/: the run the model was trained in
-)
+# In models/<setting>/: the MLflow run the model was trained in (active_run_ref).
+RUN_REF_FILE = "mlflow_run.json"
 TRAIN_RUN_TAG = "mcmr.train_run_id"
 
 
