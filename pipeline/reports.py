@@ -3,7 +3,8 @@
 - :func:`write_reports_readme`: every table and links to the figures (Markdown, for
   the repository page).
 - :func:`report_html` / :func:`write_report_page`: one page for a browser with the
-  tables (ours beside the paper's numbers), the figures and each setting's
+  tables (ours beside the paper's numbers), the training curves of each paper table's
+  settings (inline SVG, :func:`curve_svg`), the figures and each setting's
   reconstructed meshes in an interactive 3D viewer, working offline from the folder.
 """
 
@@ -12,6 +13,7 @@ from __future__ import annotations
 import base64
 import html
 import io
+import math
 from collections.abc import Collection, Mapping, Sequence
 from pathlib import Path
 from typing import Any, NamedTuple
@@ -21,7 +23,7 @@ from PIL import Image
 
 from pipeline.atomic import atomic_write_text
 from pipeline.config import Params
-from pipeline.settings import base_settings
+from pipeline.settings import PAPER_TABLES, base_settings
 from pipeline.tables import FilledTable, to_markdown
 from pipeline.tables.claims import claims_table
 
@@ -55,8 +57,9 @@ def write_reports_readme(
         f"our numbers come from {data}, the paper's from CUB-200-2011 and Pascal3D+. "
         "Do not edit: every file here is a DVC output.",
         "",
-        "In a browser: [index.html](index.html) (the tables, the figures and each "
-        "setting's meshes in a 3D viewer; works offline, opened from this folder).",
+        "In a browser: [index.html](index.html) (the tables, the training curves, "
+        "the figures and each setting's meshes in a 3D viewer; works offline, "
+        "opened from this folder).",
         "",
         "## The paper's claims on our numbers",
         "",
@@ -136,6 +139,254 @@ def png_bytes(image: np.ndarray) -> bytes:
     return buf.getvalue()
 
 
+# ------------------------------------------------------------------ training curves
+
+# (key in reports/plots/<setting>.json, chart title, the values' bounds or None): what
+# each paper table plots.
+CURVE_METRICS = (
+    ("train/total", "Total loss (train)", None),
+    ("val/mask_iou", "Mask IoU (validation)", (0.0, 1.0)),
+    ("val/selection_acc", "Selection accuracy (validation)", (0.0, 1.0)),
+)
+# Tableau 10: distinct hues for up to 10 settings of a table.
+PALETTE = (
+    "#4e79a7", "#f28e2b", "#e15759", "#76b7b2", "#59a14f",
+    "#edc948", "#b07aa1", "#ff9da7", "#9c755f", "#bab0ac",
+)  # fmt: skip
+CHART_SIZE = (360, 230)  # (width, height) of one chart in CSS pixels
+_MARGIN = (50, 12, 26, 34)  # left, right, top, bottom: the axes' room
+
+
+class Curve(NamedTuple):
+    """One setting's line in a chart.
+
+    Attributes:
+        label: the setting's name (the line's tooltip and ``data-setting``).
+        color: CSS colour of the line.
+        x: (E,) float, the epochs.
+        y: (E,) float, the metric at each epoch.
+    """
+
+    label: str
+    color: str
+    x: np.ndarray
+    y: np.ndarray
+
+
+def curve_points(
+    records: Sequence[Mapping[str, Any]], key: str
+) -> tuple[np.ndarray, np.ndarray]:
+    """One metric of a training log over the epochs.
+
+    Args:
+        records: the rows of ``reports/plots/<setting>.json``, one dict per epoch
+            (``epoch``, ``train/total``, ``val/mask_iou``, ...).
+        key: the metric.
+
+    Returns:
+        (x, y): (E,) float epochs and (E,) float values, over the rows where ``key``
+        is a finite number, sorted by epoch; both empty when it never is.
+    """
+    rows = [
+        (float(r["epoch"]), float(r[key]))
+        for r in records
+        if isinstance(r.get(key), (int, float))
+        and isinstance(r.get("epoch"), (int, float))
+        and math.isfinite(float(r[key]))
+    ]
+    rows.sort()
+    x = np.array([e for e, _ in rows], dtype=float)
+    y = np.array([v for _, v in rows], dtype=float)
+    return x, y
+
+
+def nice_ticks(lo: float, hi: float, count: int = 5) -> list[float]:
+    """Round tick values covering [lo, hi]: steps of 1, 2, 2.5 or 5 times a power of 10.
+
+    Args:
+        lo, hi: the data range (``lo == hi`` is widened around the value).
+        count: about how many intervals.
+
+    Returns:
+        Ascending ticks, the first <= lo and the last >= hi.
+    """
+    if not (math.isfinite(lo) and math.isfinite(hi)):
+        raise ValueError(f"nice_ticks: range [{lo}, {hi}] is not finite")
+    if hi < lo:
+        lo, hi = hi, lo
+    if hi == lo:
+        pad = abs(lo) * 0.05 or 0.5
+        lo, hi = lo - pad, hi + pad
+    raw = (hi - lo) / max(count, 1)
+    mag = 10 ** math.floor(math.log10(raw))
+    step = next(m * mag for m in (1, 2, 2.5, 5, 10) if m * mag >= raw * (1 - 1e-9))
+    first = math.floor(lo / step + 1e-9)
+    last = math.ceil(hi / step - 1e-9)
+    return [round(k * step, 12) for k in range(first, last + 1)]
+
+
+def _tick_label(v: float, ticks: Sequence[float]) -> str:
+    step = ticks[1] - ticks[0] if len(ticks) > 1 else 1.0
+    digits = max(0, -math.floor(math.log10(step) + 1e-9))
+    if round(step * 10**digits, 6) % 1:  # 2.5 x 10^k
+        digits += 1
+    return f"{v:.{digits}f}"
+
+
+def curve_svg(
+    title: str,
+    curves: Sequence[Curve],
+    size: tuple[int, int] = CHART_SIZE,
+    x_label: str = "epoch",
+    limits: tuple[float, float] | None = None,
+) -> str:
+    """An inline SVG line chart of several curves on shared axes (no script, offline).
+
+    Args:
+        title: drawn above the plot area and read by screen readers.
+        curves: the lines; a curve of one point is drawn as a dot, an empty one not.
+        size: (width, height) in CSS pixels.
+        x_label: the x axis' title.
+        limits: (low, high) that the values cannot leave (an IoU, an accuracy): the
+            y axis stays inside them.
+
+    Raises:
+        ValueError: a curve's x and y are not both (E,).
+
+    Returns:
+        An ``<svg class="curve">`` element: grid lines and tick labels, one
+        ``<polyline class="line" data-setting=...>`` per curve with a point, a
+        ``<circle>`` per point where a curve has at most 40, and a "no data" text
+        when no curve has a point.
+    """
+    w, h = size
+    left, right, top, bottom = _MARGIN
+    pw, ph = w - left - right, h - top - bottom
+    out = [
+        f'<svg class="curve" xmlns="http://www.w3.org/2000/svg" width="{w}" '
+        f'height="{h}" viewBox="0 0 {w} {h}" role="img" aria-label="{_e(title)}">',
+        f'<text class="ct" x="{left + pw / 2:.1f}" y="14" text-anchor="middle">'
+        f"{_e(title)}</text>",
+        f'<rect class="area" x="{left}" y="{top}" width="{pw}" height="{ph}"/>',
+    ]
+    for c in curves:
+        if np.shape(c.x) != np.shape(c.y) or np.ndim(c.x) != 1:
+            raise ValueError(
+                f"curve {c.label!r}: x and y must be (E,) alike, got "
+                f"{np.shape(c.x)} and {np.shape(c.y)}"
+            )
+    drawn = [c for c in curves if len(c.x)]
+    if not drawn:
+        out.append(
+            f'<text class="nodata" x="{left + pw / 2:.1f}" y="{top + ph / 2:.1f}" '
+            'text-anchor="middle">no data</text></svg>'
+        )
+        return "".join(out)
+    xs = np.concatenate([c.x for c in drawn])
+    ys = np.concatenate([c.y for c in drawn])
+    xt = nice_ticks(float(xs.min()), float(xs.max()), 5)
+    lo, hi = float(ys.min()), float(ys.max())
+    if lo == hi:  # a flat line: room around it, inside the limits
+        pad = abs(lo) * 0.05 or 0.5
+        lo, hi = lo - pad, hi + pad
+    if limits is not None:
+        lo, hi = max(lo, limits[0]), min(hi, limits[1])
+    yt = nice_ticks(lo, hi, 4)
+
+    def px(v: np.ndarray | float) -> np.ndarray:
+        return left + (np.asarray(v) - xt[0]) / (xt[-1] - xt[0]) * pw
+
+    def py(v: np.ndarray | float) -> np.ndarray:
+        return top + ph - (np.asarray(v) - yt[0]) / (yt[-1] - yt[0]) * ph
+
+    grid = []
+    for t in yt:
+        y = float(py(t))
+        grid.append(f'<line x1="{left}" x2="{left + pw}" y1="{y:.1f}" y2="{y:.1f}"/>')
+        out.append(
+            f'<text class="tick" x="{left - 4}" y="{y + 3.5:.1f}" text-anchor="end">'
+            f"{_tick_label(t, yt)}</text>"
+        )
+    for t in xt:
+        x = float(px(t))
+        grid.append(f'<line x1="{x:.1f}" x2="{x:.1f}" y1="{top}" y2="{top + ph}"/>')
+        out.append(
+            f'<text class="tick" x="{x:.1f}" y="{top + ph + 13}" text-anchor="middle">'
+            f"{_tick_label(t, xt)}</text>"
+        )
+    out.insert(3, f'<g class="grid">{"".join(grid)}</g>')
+    out.append(
+        f'<text class="at" x="{left + pw / 2:.1f}" y="{h - 4}" text-anchor="middle">'
+        f"{_e(x_label)}</text>"
+    )
+    for c in drawn:
+        pts = " ".join(f"{a:.1f},{b:.1f}" for a, b in zip(px(c.x), py(c.y)))
+        out.append(
+            f'<polyline class="line" data-setting="{_e(c.label)}" fill="none" '
+            f'stroke="{_e(c.color)}" stroke-width="1.8" points="{pts}">'
+            f"<title>{_e(c.label)}</title></polyline>"
+        )
+        if len(c.x) <= 40:
+            out += [
+                f'<circle cx="{a:.1f}" cy="{b:.1f}" r="2.2" fill="{_e(c.color)}"/>'
+                for a, b in zip(px(c.x), py(c.y))
+            ]
+    out.append("</svg>")
+    return "".join(out)
+
+
+def _curves_html(
+    params: Params,
+    curves: Mapping[str, Sequence[Mapping[str, Any]]],
+    notes: Mapping[str, str],
+    captions: Mapping[str, str],
+) -> str:
+    """Per paper table with a setting in ``params``: its caption, its settings
+    overlaid on one chart per :data:`CURVE_METRICS` entry, a legend, and why a
+    setting has no line."""
+    out = []
+    for table in PAPER_TABLES:
+        names = [s for s in table.settings if s in params.settings]
+        if not names:
+            continue
+        color = {s: PALETTE[i % len(PALETTE)] for i, s in enumerate(names)}
+        charts, absent = [], {}
+        for key, title, limits in CURVE_METRICS:
+            lines = []
+            for s in names:
+                x, y = curve_points(curves.get(s, ()), key)
+                if len(x):
+                    lines.append(Curve(s, color[s], x, y))
+                elif curves.get(s):
+                    absent.setdefault(s, []).append(title.split(" (")[0].lower())
+            charts.append(curve_svg(title, lines, limits=limits))
+        legend = []
+        for s in names:
+            why = ""
+            if s not in curves:
+                why = " (no curves: no training log)"
+            elif not curves[s]:
+                why = f" (no curves: {notes.get(s, 'the training log is empty')})"
+            elif s in absent:
+                one = params.settings[s].meanshapes == 1
+                why = f" (not logged: {', '.join(absent[s])}"
+                why += ", one meanshape)" if one else ")"
+            legend.append(
+                f'<li><span class="swatch" style="background:{color[s]}"></span>'
+                f'<a href="#s-{_e(s)}">{_e(s)}</a>{_e(why)}</li>'
+            )
+        out.append(
+            f'<article class="curves" id="c-{_e(table.name)}">'
+            f'<h3><a href="#t-{_e(table.name)}">{_e(table.name)}</a></h3>'
+            + (f"<p>{_e(captions[table.name])}</p>" if table.name in captions else "")
+            + f'<div class="charts">{"".join(charts)}</div>'
+            f'<ul class="legend">{"".join(legend)}</ul></article>'
+        )
+    if not out:
+        return "<p>No paper table shows a setting of this profile.</p>"
+    return "\n".join(out)
+
+
 def report_html(
     tables: Sequence[FilledTable],
     claims: Sequence[dict[str, Any]],
@@ -143,15 +394,19 @@ def report_html(
     figures: Collection[str],
     meshes: Mapping[str, Sequence[MeshView]],
     notes: Mapping[str, str] | None = None,
+    curves: Mapping[str, Sequence[Mapping[str, Any]]] | None = None,
 ) -> str:
-    """The report page: tables beside the paper's numbers, figures, 3D viewers.
+    """The report page: tables beside the paper's numbers, training curves, figures,
+    3D viewers.
 
     One HTML file that works opened from the folder (``file://``, offline): figures
     are relative links into ``figures/``; the meshes are embedded as ``data:`` URIs
     (Chromium does not let a ``file://`` page fetch a sibling ``.glb``); the viewer
     is the classic-script (UMD) build of ``@google/model-viewer`` at
     :data:`VIEWER_SRC`, vendored by ``make viewer``. Without it (or without WebGL)
-    the page says so and still shows the tables and figures.
+    the page says so and still shows the tables, curves and figures. The training
+    curves are inline SVG (:func:`curve_svg`), one group per paper table
+    (:data:`pipeline.settings.PAPER_TABLES`) with its settings overlaid.
 
     Args:
         tables: every filled table, in page order.
@@ -160,22 +415,28 @@ def report_html(
         figures: names of the PNG files present under ``figures/``; a figure not
             among them is not linked.
         meshes: setting -> its reconstructions (a setting may be absent or empty).
-        notes: setting -> why it has no meshes (an alias, not evaluated).
+        notes: setting -> why it has no meshes (an alias, not evaluated); also
+            shown for a setting without curves.
+        curves: setting -> its training log, the rows of
+            ``reports/plots/<setting>.json`` (one dict per epoch: ``epoch``,
+            ``train/total``, ``val/mask_iou``, ``val/selection_acc``, ...); a
+            setting may be absent or empty.
 
     Returns:
         The page's text.
     """
     notes = notes or {}
+    curves = curves or {}
     data = (
         "the synthetic benchmark" if params.data.source == "synthetic" else "real data"
     )
     nav = " · ".join(
         f'<a href="#{k}">{k.title()}</a>'
-        for k in ("claims", "tables", "figures", "settings")
+        for k in ("claims", "tables", "curves", "figures", "settings")
     )
     body = [
         "<header>",
-        "<h1>MCMR, reproduced: tables, figures and meshes</h1>",
+        "<h1>MCMR, reproduced: tables, curves, figures and meshes</h1>",
         f"<p>Generated by <code>dvc repro</code> (profile <code>{_e(params.profile)}</code>, "
         f"params hash <code>{_e(params.digest())}</code>); our numbers come from "
         f"{_e(data)}, the paper's from CUB-200-2011 and Pascal3D+. "
@@ -198,7 +459,16 @@ def report_html(
         "a number says why.</p>",
     ]
     body += [_table_html(t) for t in tables]
-    body += ["</section>", '<section id="figures"><h2>Figures</h2>']
+    body += [
+        "</section>",
+        '<section id="curves"><h2>Training curves</h2>',
+        "<p>Per paper table, its settings overlaid: one point per epoch of each "
+        "setting's training log (<code>reports/plots/&lt;setting&gt;.json</code>; "
+        "<code>dvc plots show</code> draws every logged value).</p>",
+        _curves_html(params, curves, notes, {t.name: t.caption for t in tables}),
+        "</section>",
+        '<section id="figures"><h2>Figures</h2>',
+    ]
     body.append("<p>The figures of each setting are under its name below.</p>")
     if "synth_samples.png" in figures:
         body.append(_img("synth_samples.png", "Synthetic benchmark samples"))
@@ -241,9 +511,11 @@ def write_report_page(
     figures: Collection[str],
     meshes: Mapping[str, Sequence[MeshView]],
     notes: Mapping[str, str] | None = None,
+    curves: Mapping[str, Sequence[Mapping[str, Any]]] | None = None,
 ) -> None:
     """Write :func:`report_html` of the same arguments to ``path`` atomically."""
-    atomic_write_text(path, report_html(tables, claims, params, figures, meshes, notes))
+    page = report_html(tables, claims, params, figures, meshes, notes, curves)
+    atomic_write_text(path, page)
 
 
 def _e(s: Any) -> str:
@@ -366,6 +638,16 @@ model-viewer {{ width: 420px; height: 320px; background-color: {background}; }}
 .no-viewer #no-viewer, .mesh-error #mesh-error {{ display: block; }}
 .no-viewer model-viewer {{ display: none; }}
 .toc {{ columns: 4; font-size: 13px; }}
+.charts {{ display: flex; flex-wrap: wrap; gap: 10px; }}
+svg.curve {{ font: 11px system-ui, sans-serif; background: #fff; }}
+svg.curve .ct {{ font-weight: 600; font-size: 12px; }}
+svg.curve .area {{ fill: #fbfcfd; stroke: #d0d7de; }}
+svg.curve .grid line {{ stroke: #e6e9ed; }}
+svg.curve .tick, svg.curve .at, svg.curve .nodata {{ fill: #57606a; }}
+.legend {{ list-style: none; padding: 0; font-size: 13px; display: flex;
+  flex-wrap: wrap; gap: 4px 16px; }}
+.swatch {{ display: inline-block; width: 14px; height: 4px; margin-right: 5px;
+  vertical-align: middle; }}
 </style>
 </head>
 <body>

@@ -1,7 +1,8 @@
 """Stage `report`: reports/index.html, the page a person opens. Usage: python -m stages.report
 
-The tables (rebuilt from reports/metrics, as the `tables` stage builds them), the PNGs
-of reports/figures, and per setting the meshes of its first qualitative test images
+The tables (rebuilt from reports/metrics, as the `tables` stage builds them), the
+training curves of reports/plots (each train stage's log), the PNGs of
+reports/figures, and per setting the meshes of its first qualitative test images
 (the crops in reports/eval/<setting>/figures.npz) reconstructed by the setting's
 checkpoint and exported by :func:`pipeline.reconstruct.export` (its ``mesh.glb``),
 embedded in the page. The 3D viewer script is not an output: ``make viewer``.
@@ -25,6 +26,7 @@ from pipeline.tables import build_tables, summarize_claims
 from stages.common import MODELS, REPORTS, params_or_exit
 
 PAGE = REPORTS / "index.html"
+PLOTS = REPORTS / "plots"  # reports/plots/<setting>.json: the train stages' plots
 MESHES_PER_SETTING = 3  # the first qualitative test images (eval.qualitative_count)
 TEXTURE_MAX = 128  # texture side cap of an embedded mesh (paper profile: 256)
 
@@ -94,6 +96,11 @@ def main() -> None:
                 notes[name] = "no test images"
             else:
                 meshes[name] = setting_meshes(MODELS / name / "checkpoint.pt", crops)
+    curves = {
+        name: json.loads((PLOTS / f"{name}.json").read_text())
+        for name in base_settings(params)
+        if (PLOTS / f"{name}.json").exists()
+    }
     figures = sorted(p.name for p in (REPORTS / "figures").glob("*.png"))
     write_report_page(
         PAGE,
@@ -103,9 +110,13 @@ def main() -> None:
         figures,
         meshes,
         notes,
+        curves,
     )
     kb = PAGE.stat().st_size / 1024
-    print(f"wrote {PAGE} ({kb:.0f} KB, meshes of {len(meshes)} settings)")
+    print(
+        f"wrote {PAGE} ({kb:.0f} KB, meshes of {len(meshes)} settings, "
+        f"curves of {sum(1 for c in curves.values() if c)})"
+    )
 
 
 if __name__ == "__main__":

@@ -1,11 +1,13 @@
-"""The report page in headless Chromium: a mesh is drawn, offline, from ``file://``.
+"""The report page in headless Chromium: a mesh and the training curves are drawn,
+offline, from ``file://``.
 
 The page is built from small generated inputs (one fake table and figure, a red
 icosphere .glb as the one setting's mesh) next to a copy of the vendored viewer
 (``make viewer``), opened as a file with every network lookup failing, and captured
 with WebGL on SwiftShader. The viewer box is found by its backdrop colour
 (``VIEWER_BACKGROUND``); the mesh must cover part of it in red. Skipped without
-chromium, or without the vendored viewer for the drawing test.
+chromium, or without the vendored viewer for the drawing test. The curves (inline
+SVG) are captured chart by chart over the DevTools protocol, below the first screen.
 """
 
 import dataclasses
@@ -19,6 +21,9 @@ from PIL import Image
 
 from pipeline.config import load_params
 from pipeline.reports import (
+    CHART_SIZE,
+    CURVE_METRICS,
+    PALETTE,
     VIEWER_BACKGROUND,
     VIEWER_SRC,
     MeshView,
@@ -107,3 +112,46 @@ def test_without_the_viewer_the_page_says_so(tmp_path):
     html_tag = dom[dom.index("<html") : dom.index(">", dom.index("<html"))]
     assert "no-viewer" in html_tag
     assert "make viewer" in dom and "table9_fake" in dom
+
+
+def curves_page(folder: Path) -> Path:
+    """index.html of cub_n10 and cub_n14 with 6-epoch training logs, apart."""
+    base = load_params(ROOT / "params.yaml")
+    first = next(iter(base.settings.values()))
+    params = dataclasses.replace(
+        base,
+        settings={
+            name: dataclasses.replace(first, meanshapes=n, description="fake")
+            for name, n in (("cub_n10", 10), ("cub_n14", 14))
+        },
+    )
+
+    def log(scale: float) -> list[dict]:
+        return [
+            {"epoch": e, "train/total": scale * 9 / e, "val/mask_iou": scale * 0.1 * e}
+            | {"val/selection_acc": scale * (0.5 + 0.05 * e)}
+            for e in range(1, 7)
+        ]
+
+    folder.mkdir(parents=True)
+    page = folder / "index.html"
+    curves = {"cub_n10": log(1.0), "cub_n14": log(0.6)}
+    write_report_page(page, [], [], params, [], {}, curves=curves)
+    return page
+
+
+def test_the_training_curves_are_drawn_offline_from_file(tmp_path):
+    page = curves_page(tmp_path / "report")
+    with chromium.DevTools((1000, 800)) as dt:
+        dt.goto(page.as_uri())
+        boxes = dt.boxes("#c-supp_cub_meanshapes svg.curve")
+        assert len(boxes) == len(CURVE_METRICS)
+        assert all((w, h) == CHART_SIZE for _, _, w, h in boxes)
+        assert max(y for _, y, _, _ in boxes) + CHART_SIZE[1] > 0  # laid out
+        for i, box in enumerate(boxes):
+            shot = dt.screenshot(tmp_path / f"chart{i}.png", box)
+            rgb = np.asarray(Image.open(shot).convert("RGB")).astype(int)
+            for color in PALETTE[:2]:  # both settings' lines
+                want = np.array([int(color[k : k + 2], 16) for k in (1, 3, 5)])
+                near = (np.abs(rgb - want).sum(-1) < 60).sum()
+                assert near > 40, f"chart {i}: {color} drawn on {near} pixels"

@@ -1,5 +1,6 @@
 """Stage `report`: the embedded meshes are the reconstruct export's, and the page is
-written from a workspace with one evaluated setting, one alias and the rest missing."""
+written from a workspace with one evaluated setting, one alias and the rest missing,
+with the training curves of the settings that have a log in reports/plots."""
 
 import dataclasses
 import io
@@ -80,9 +81,17 @@ def test_main_writes_the_page_with_meshes_notes_and_tables(ckpt, tmp_path, monke
     Image.new("RGB", (4, 4)).save(
         tmp_path / "reports" / "figures" / "synth_samples.png"
     )
+    (tmp_path / "reports" / "plots").mkdir()
+    log = [
+        {"epoch": e, "train/total": 9.0 / e, "val/mask_iou": 0.1 * e} for e in (1, 2)
+    ]
+    (tmp_path / "reports" / "plots" / f"{done}.json").write_text(json.dumps(log))
+    (tmp_path / "reports" / "plots" / f"{alias}.json").write_text("[]")
     monkeypatch.chdir(tmp_path)
     report.main()
     page = (tmp_path / "reports" / "index.html").read_text()
+    assert f'data-setting="{done}"' in page  # its curves, in each table showing it
+    assert f"{alias}</a> (no curves: repeats {done})" in page
     section = page[page.index(f'id="s-{done}"') :]
     section = section[: section.index("</article>")]
     assert section.count("data:model/gltf-binary;base64,") == report.MESHES_PER_SETTING
