@@ -23,7 +23,7 @@ import yaml
 from pipeline.config import load_params
 from pipeline.reports import FIGURE_KINDS, figure_name
 from pipeline.settings import base_settings
-from tests.test_dvc_graph import (
+from tools.dvc_graph import (
     compare_params,
     expand_stages,
     import_closure,

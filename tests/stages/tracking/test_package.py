@@ -1,9 +1,10 @@
 """stages/tracking/ is MLflow-only: it writes nothing under data/, models/, reports/.
 
-tests/test_dvc_graph.py leaves it out of every stage's deps (``MLFLOW_ONLY``) on that
-ground. Two checks: the package's source has no call that writes a file
-(:func:`file_writes`), and a train + evaluate + tables sequence of its calls, run in a
-DVC workspace, leaves every file and folder under the DVC-tracked roots as it was.
+tests/test_dvc_graph.py leaves it out of every stage's deps (``MLFLOW_ONLY`` of
+tools/dvc_graph.py) on that ground. Two checks: the package's source has no call that
+writes a file (:func:`file_writes`), and a train + evaluate + tables sequence of its
+calls, run in a DVC workspace, leaves every file and folder under the DVC-tracked roots
+as it was.
 """
 
 import ast
@@ -13,7 +14,7 @@ import textwrap
 from pathlib import Path
 
 from stages.tracking import describe, dvc_outputs, runs
-from tests.test_dvc_graph import MLFLOW_ONLY, ROOT
+from tools.dvc_graph import MLFLOW_ONLY, ROOT
 
 TRACKED_ROOTS = ("data", "models", "reports")
 # Calls that write files: methods of pathlib and of the project's writers, by name;
