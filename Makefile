@@ -7,7 +7,7 @@ STAMP := $(VENV)/.installed
 PORT ?= 5000
 HOST ?= 127.0.0.1
 
-.PHONY: repro repro-seeds rehearse test test-fast lint format ui venv viewer clean-venv push pull
+.PHONY: repro repro-seeds rehearse test test-fast lint format ui venv viewer plots clean-venv push pull
 
 # The bytecode of the installed packages is written once, here, by compileall on every
 # core: pip's own --compile is serial, and leaving it to first use fails where
@@ -25,12 +25,19 @@ $(STAMP): requirements.lock pyproject.toml
 
 venv: $(STAMP) viewer
 
-# The 3D viewer of reports/index.html: @google/model-viewer from npm, pinned by
-# tools/viewer/package-lock.json, copied with its licences into reports/vendor/
-# (git-ignored, built per machine). Without npm it warns, and the page shows its
-# tables and figures without the viewer.
+# The browser scripts of the two offline pages, from npm, each pinned by a lock and
+# copied with its licences into reports/vendor/ (git-ignored, built per machine): the
+# 3D viewer of reports/index.html (@google/model-viewer, tools/viewer/package-lock.json)
+# and Vega for the `dvc plots show` / `dvc plots diff` page (tools/plots/, whose
+# template.html .dvc/config names as plots.html_template). Without npm it warns: the
+# report page shows its tables, curves and figures without the viewer, and the plots
+# page loads Vega from a CDN (offline it says to run this).
 viewer: $(STAMP)
 	$(BIN)/python -m tools.vendor_viewer
+
+# The training curves of every setting in DVC's page, offline: dvc_plots/index.html.
+plots: $(STAMP) viewer
+	$(BIN)/dvc plots show
 
 # PROFILE=tiny|cpu|paper switches params.yaml's `profile:` before reproducing.
 # JOBS=N runs up to N stages at a time (tools/repro_parallel.py: each one a
