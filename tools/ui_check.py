@@ -1,8 +1,11 @@
-"""Check the MLflow UI of a store: every table experiment and its runs are there.
+"""Check what a person looks at: the MLflow UI of a store (every table experiment and
+its runs are there), the report page and the ``dvc plots`` page (their plots drawn).
 
 Usage: python -m tools.ui_check [--port N] [--screenshot reports/figures/mlflow_ui.png]
            [--tracking-uri URI] [--expect EXPERIMENT=RUN,RUN ...] [--no-browser]
            [--no-dom] [--timeout S] [--window-size W,H] [--report out.json]
+           [--no-mlflow] [--no-pages] [--report-page reports/index.html]
+           [--plots-page dvc_plots/index.html]
 
 Starts ``mlflow ui`` on 127.0.0.1 (a free port unless ``--port``) against the store
 (default: the repo's ``mlflow.db``; an ``http://`` URI is checked as it is, without
@@ -23,19 +26,35 @@ and looks for every run name in the rendered DOM of its experiment page
 browser profile (:func:`check_first_screen`): the experiment list shows each
 experiment's description, each experiment has ``mlflow.experimentKind =
 custom_model_development`` and its page is the runs table, not the GenAI trace page.
-The server's process group is always killed at the end.
+The server's process group is always killed at the end. Every screenshot must show
+something (:func:`blank`).
+
+Then the two offline pages (:func:`check_pages`, unless ``--no-pages``), opened from
+``file://`` with every network lookup failing, in Chromium driven over the DevTools
+protocol (:class:`tools.chromium.DevTools`), so that plots below the first screen
+and plots drawn after the load are captured too:
+
+- ``<stem>_report.png`` and ``<stem>_report_curves.png``: the first screen of
+  reports/index.html and its training curves section. Each chart (``svg.curve``)
+  with a line must draw it: at least :data:`MIN_MARKS` coloured pixels (:func:`marks`)
+  in its own region;
+- ``<stem>_dvc_plots.png``: the first screen of the ``dvc plots show`` page
+  (``--plots-page``; by default ``dvc plots show`` is run first, writing
+  dvc_plots/index.html). It must have loaded the vendored Vega (not the CDN,
+  tools/plots/template.html), and each of its plots must be drawn, as above.
 
 Expected runs: ``--expect`` (repeatable), else each setting of params.yaml as a run of
 its table's experiment (``pipeline.settings.setting_experiment``).
-Exit status: 0 all found; 1 an experiment, run or description is missing or a page
-shows the wrong thing; 2 cannot check (no chromium, no store, the server did not come
-up).
+Exit status: 0 all found; 1 an experiment, run or description is missing, a page
+shows the wrong thing or a plot is blank; 2 cannot check (no chromium, no store, the
+server did not come up, no page to check).
 """
 
 from __future__ import annotations
 
 import argparse
 import html
+import io
 import json
 import os
 import re
@@ -54,8 +73,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Self
 
+import numpy as np
+from PIL import Image
+
 from stages.tracking.describe import KIND, KIND_TAG, NOTE_TAG
 from stages.tracking.store import artifact_root, sqlite_path, tracking_uri
+from tools.chromium import DevTools, DevToolsError
 
 HOST = "127.0.0.1"
 CHROMIUM_NAMES = ("chromium", "chromium-browser")
@@ -469,6 +492,8 @@ def check_ui(
         pages += [(Path(f"{stem}_{_slug(e)}.png"), runs_url(e)) for e in present]
         for png, url in pages:
             report["screenshots"].append(str(chromium.screenshot(url, png)))
+            if blank(png):
+                problems.append(f"{png}: the screenshot of {url} is blank")
     if chromium is not None and dom:
         first, more = check_first_screen(base, expected, store, chromium)
         report["first_screen"] = first
@@ -493,6 +518,195 @@ def check_ui(
     return report
 
 
+# ----------------------------------------------------------------- the offline pages
+
+MIN_MARKS = 30  # coloured pixels a drawn plot has at least (a line: hundreds)
+
+
+def _rgb(png: Path | bytes) -> np.ndarray:
+    """(H, W, 3) uint8 pixels of a PNG file or its bytes."""
+    src = png if isinstance(png, Path) else io.BytesIO(png)
+    with Image.open(src) as im:
+        return np.asarray(im.convert("RGB"))
+
+
+def marks(png: Path | bytes) -> int:
+    """Number of coloured pixels in a screenshot: lines, dots and bars of a plot.
+
+    A pixel counts when its channels differ by at least 60 (saturated): the plots'
+    lines are, while white backgrounds, grey axes, grid lines and text are not.
+    """
+    rgb = _rgb(png).astype(np.int16)
+    return int(((rgb.max(-1) - rgb.min(-1)) >= 60).sum())
+
+
+def blank(png: Path | bytes) -> bool:
+    """Whether a screenshot shows (next to) nothing: under 0.5 % of its pixels
+    differ from its most common colour, or it has fewer than 20 colours."""
+    rgb = _rgb(png)
+    flat = rgb.reshape(-1, 3)
+    colours, counts = np.unique(flat, axis=0, return_counts=True)
+    return len(colours) < 20 or 1 - counts.max() / len(flat) < 0.005
+
+
+def check_report_page(dt: DevTools, page: Path, stem: Path) -> tuple[dict, list[str]]:
+    """reports/index.html: its first screen, and each training-curve chart drawn.
+
+    Returns:
+        (report, problems): the screenshots, and per chart (``svg.curve``, in page
+        order) its title, number of lines and coloured pixels.
+    """
+    dt.goto(page.resolve().as_uri())
+    report: dict = {"page": str(page), "screenshots": [], "charts": []}
+    problems = []
+    first = dt.screenshot(Path(f"{stem}_report.png"))
+    report["screenshots"].append(str(first))
+    if blank(first):
+        problems.append(f"{page}: the first screen is blank")
+    charts = dt.evaluate(
+        "Array.from(document.querySelectorAll('svg.curve'), e => "
+        "[e.getAttribute('aria-label'), e.closest('article') ? "
+        "e.closest('article').id : '', e.querySelectorAll('polyline.line').length])"
+    )
+    if not charts:
+        problems.append(f"{page}: no training curves (svg.curve)")
+        return report, problems
+    section = dt.boxes("#curves")
+    if section:
+        shot = dt.screenshot(Path(f"{stem}_report_curves.png"), section[0])
+        report["screenshots"].append(str(shot))
+    with tempfile.TemporaryDirectory(prefix="ui-check-") as tmp:
+        for i, ((title, group, lines), box) in enumerate(
+            zip(charts, dt.boxes("svg.curve"))
+        ):
+            n = marks(dt.screenshot(Path(tmp) / f"{i}.png", box))
+            report["charts"].append(
+                {"table": group.removeprefix("c-"), "title": title, "lines": lines}
+                | {"marks": n}
+            )
+            if lines and n < MIN_MARKS:
+                problems.append(
+                    f"{page}: chart {title!r} of {group.removeprefix('c-')} has "
+                    f"{lines} line{'s' * (lines != 1)} but draws {n} coloured pixels "
+                    "(blank plot)"
+                )
+    return report, problems
+
+
+def vega_plots(text: str) -> list[tuple[str, bool]]:
+    """(element id, has data) of each ``vegaEmbed`` call of a ``dvc plots`` page, in
+    page order; DVC writes ``var spec = {};`` for a plot file without rows."""
+    calls = re.findall(r"var spec = (.*);\s*vegaEmbed\('#([^']+)'", text)
+    return [(target, spec.strip() != "{}") for spec, target in calls]
+
+
+def vega_source(classes: str | None) -> str:
+    """Where the plots page got Vega, from the classes its loader sets on ``<html>``
+    (tools/plots/template.html): ``vendored``, ``cdn`` or ``none`` (failed)."""
+    names = (classes or "").split()
+    if "no-vega" in names:
+        return "none"
+    if "vega-vendored" in names:
+        return "vendored"
+    return "cdn" if "vega-cdn" in names else "none"
+
+
+def check_plots_page(
+    dt: DevTools, page: Path, stem: Path, timeout_s: float = 60.0
+) -> tuple[dict, list[str]]:
+    """The ``dvc plots`` page: the vendored Vega loaded, and each plot drawn.
+
+    A plot of a file without rows (an alias setting's empty log) has nothing to
+    draw and is listed as empty.
+
+    Returns:
+        (report, problems): the screenshot, how Vega was loaded (:func:`vega_source`),
+        the empty plots, and per other plot its coloured pixels.
+    """
+    plots = vega_plots(page.read_text(encoding="utf8"))
+    want = [target for target, has_data in plots if has_data]
+    dt.goto(page.resolve().as_uri())
+    report: dict = {"page": str(page), "screenshots": [], "marks": {}}
+    report["empty"] = [target for target, has_data in plots if not has_data]
+    problems = []
+    report["vega"] = vega_source(dt.evaluate("document.documentElement.className"))
+    if report["vega"] != "vendored":
+        problems.append(
+            f"{page}: Vega is not loaded from reports/vendor/vega/ (it is "
+            f"{report['vega']!r}): run `make viewer`, and `dvc plots show` from the "
+            "repository root with .dvc/config's plots.html_template"
+        )
+    if not want:
+        problems.append(f"{page}: no plot with data")
+
+    def selector(target: str) -> str:
+        return ", ".join(f'[id="{target}"] {m}' for m in ("canvas.marks", "svg.marks"))
+
+    drawn = " && ".join(
+        f"document.querySelector({json.dumps(selector(t))})" for t in want
+    )
+    try:
+        dt.wait_for(f"!!({drawn or 'true'})", timeout_s)
+    except DevToolsError:
+        pass  # each missing plot is named below
+    time.sleep(0.5)  # Vega paints a canvas just after adding it
+    shot = dt.screenshot(Path(f"{stem}_dvc_plots.png"))
+    report["screenshots"].append(str(shot))
+    if blank(shot):
+        problems.append(f"{page}: the first screen is blank")
+    with tempfile.TemporaryDirectory(prefix="ui-check-") as tmp:
+        for target in want:
+            boxes = [b for b in dt.boxes(selector(target)) if b[2] * b[3] > 0]
+            if not boxes:
+                report["marks"][target] = 0
+                problems.append(f"{page}: plot {target} is not drawn")
+                continue
+            n = marks(dt.screenshot(Path(tmp) / "plot.png", boxes[0]))
+            report["marks"][target] = n
+            if n < MIN_MARKS:
+                problems.append(
+                    f"{page}: plot {target} draws {n} coloured pixels (blank plot)"
+                )
+    return report, problems
+
+
+def dvc_plots_show(out: Path = Path("dvc_plots")) -> Path:
+    """Run ``dvc plots show`` here (the repository root); the page it writes."""
+    dvc = Path(sys.executable).with_name("dvc")
+    cmd = [str(dvc)] if dvc.exists() else [sys.executable, "-m", "dvc"]
+    got = subprocess.run(
+        [*cmd, "plots", "show", "-o", str(out)], capture_output=True, text=True
+    )
+    page = out / "index.html"
+    if got.returncode != 0 or not page.is_file():
+        raise CheckError(f"dvc plots show failed:\n{got.stdout}{got.stderr}")
+    return page
+
+
+def check_pages(
+    report_page: Path | None,
+    plots_page: Path | None,
+    stem: Path,
+    window: tuple[int, int] = (1400, 900),
+) -> dict:
+    """:func:`check_report_page` and :func:`check_plots_page` (either may be None)
+    in one offline browser; a JSON-able report with its ``problems``."""
+    out: dict = {"problems": []}
+    try:
+        with DevTools(window, offline=True, timeout_s=120.0) as dt:
+            if report_page is not None:
+                if not report_page.is_file():
+                    raise CheckError(f"no report page {report_page}: dvc repro report")
+                out["report_page"], more = check_report_page(dt, report_page, stem)
+                out["problems"] += more
+            if plots_page is not None:
+                out["plots_page"], more = check_plots_page(dt, plots_page, stem)
+                out["problems"] += more
+    except (DevToolsError, FileNotFoundError) as e:
+        raise CheckError(f"cannot check the pages: {e}") from None
+    return out
+
+
 def _args(argv: list[str] | None) -> argparse.Namespace:
     p = argparse.ArgumentParser(
         prog="python -m tools.ui_check", description=__doc__.split("\n")[0]
@@ -512,6 +726,14 @@ def _args(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--timeout", type=float, default=90.0, help="server start limit (s)")
     p.add_argument("--window-size", default="1400,900")
     p.add_argument("--report", type=Path, help="write the findings as JSON")
+    p.add_argument("--no-mlflow", action="store_true", help="the pages only")
+    p.add_argument("--no-pages", action="store_true", help="the MLflow UI only")
+    p.add_argument("--report-page", type=Path, default=Path("reports/index.html"))
+    p.add_argument(
+        "--plots-page",
+        type=Path,
+        help="the dvc plots page (default: run `dvc plots show`, dvc_plots/index.html)",
+    )
     return p.parse_args(argv)
 
 
@@ -523,32 +745,24 @@ def main(argv: list[str] | None = None) -> int:
     a = _args(argv)
     uri = a.tracking_uri or tracking_uri()
     chromium = None
+    report: dict = {"screenshots": [], "problems": [], "store": {}}
+    expected: dict[str, list[str]] = {}
     try:
         if not a.no_browser:
             chromium = Chromium(find_chromium(), window=a.window_size)
-        expected = parse_expect(a.expect) if a.expect else expected_from_params()
-        db = sqlite_path(uri)
-        if db is not None and not db.exists():
-            raise CheckError(
-                f"no MLflow store at {db}: run the pipeline first (dvc repro)"
+        if not a.no_mlflow:
+            expected = parse_expect(a.expect) if a.expect else expected_from_params()
+            report = _check_mlflow(a, uri, expected, chromium)
+        if chromium is not None and not a.no_pages:
+            plots_page = a.plots_page or dvc_plots_show()
+            width, height = (int(v) for v in a.window_size.split(","))
+            pages = check_pages(
+                a.report_page, plots_page, a.screenshot.with_suffix(""), (width, height)
             )
-        previous = signal.signal(signal.SIGTERM, _raise_exit)
-        try:
-            if uri.startswith(("http://", "https://")):
-                report = check_ui(
-                    uri.rstrip("/"), expected, a.screenshot, chromium, not a.no_dom
-                )
-            else:
-                with MlflowServer(uri, a.port, a.timeout) as server:
-                    print(
-                        f"mlflow ui on {server.url} (pid {server.proc.pid}) for {uri}"
-                    )
-                    report = check_ui(
-                        server.url, expected, a.screenshot, chromium, not a.no_dom
-                    )
-                    report["server_pid"] = server.proc.pid
-        finally:
-            signal.signal(signal.SIGTERM, previous)
+            report["pages"] = pages
+            report["problems"] += pages["problems"]
+            for page in ("report_page", "plots_page"):
+                report["screenshots"] += pages.get(page, {}).get("screenshots", [])
     except CheckError as e:
         print(f"ui_check: error: {e}", file=sys.stderr)
         return 2
@@ -568,8 +782,38 @@ def main(argv: list[str] | None = None) -> int:
     if report["problems"]:
         return 1
     n = sum(len(r) for r in expected.values())
-    print(f"ui_check: ok, {len(expected)} experiments and {n} runs found")
+    checked = [] if a.no_mlflow else [f"{len(expected)} experiments and {n} runs found"]
+    checked += ["the pages' plots drawn"] if "pages" in report else []
+    print(f"ui_check: ok, {'; '.join(checked) or 'nothing checked'}")
     return 0
+
+
+def _check_mlflow(
+    a: argparse.Namespace,
+    uri: str,
+    expected: dict[str, list[str]],
+    chromium: Chromium | None,
+) -> dict:
+    """The MLflow part of :func:`main`: the store through ``mlflow ui`` (or the
+    server at an ``http://`` URI); :func:`check_ui`'s report."""
+    db = sqlite_path(uri)
+    if db is not None and not db.exists():
+        raise CheckError(f"no MLflow store at {db}: run the pipeline first (dvc repro)")
+    previous = signal.signal(signal.SIGTERM, _raise_exit)
+    try:
+        if uri.startswith(("http://", "https://")):
+            return check_ui(
+                uri.rstrip("/"), expected, a.screenshot, chromium, not a.no_dom
+            )
+        with MlflowServer(uri, a.port, a.timeout) as server:
+            print(f"mlflow ui on {server.url} (pid {server.proc.pid}) for {uri}")
+            report = check_ui(
+                server.url, expected, a.screenshot, chromium, not a.no_dom
+            )
+            report["server_pid"] = server.proc.pid
+            return report
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 if __name__ == "__main__":

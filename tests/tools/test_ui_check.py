@@ -1,18 +1,35 @@
-"""tools.ui_check end to end: a tmp store seen through ``mlflow ui`` and Chromium.
+"""tools.ui_check end to end: a tmp store seen through ``mlflow ui`` and Chromium, and
+the offline pages (a report page with training curves, a ``dvc plots`` page) with
+their plots drawn, or blank.
 
 Needs Debian's ``chromium`` (CI: ``apt-get install -y --no-install-recommends
 chromium``); skipped without it. One server start (<= 90 s) for the whole module,
 always stopped by ui_check itself.
 """
 
+import dataclasses
 import json
 import os
 import shutil
+from pathlib import Path
 
+import numpy as np
 import pytest
+from PIL import Image
 
+from pipeline.config import load_params
+from pipeline.reports import write_report_page
 from stages.tracking import describe, runs
 from tools import ui_check
+from tools.chromium import DevTools
+from tools.vendor_viewer import PLOTS
+
+ROOT = Path(__file__).resolve().parents[2]
+needs_chromium = pytest.mark.skipif(
+    not any(shutil.which(n) for n in ui_check.CHROMIUM_NAMES),
+    reason="chromium not installed (CI: apt-get install -y --no-install-recommends chromium)",
+)
+VEGA = all((PLOTS.out / Path(f).name).is_file() for _, f in PLOTS.files)
 
 EXPECTED = {"table3": ["cub_n1", "cub_n14"], "table4": ["aerocar_n1", "aerocar_n2"]}
 CAPTIONS = {"table3_cub": "Mask IoU on CUB.", "table4_meanshapes": "1 vs N on P3D."}
@@ -191,7 +208,7 @@ def test_ui_shows_every_run(store, tmp_path, capsys):
         "--report",
         str(report_path),
     ]
-    args += ["--timeout", "90"]
+    args += ["--timeout", "90", "--no-pages"]
     rc = ui_check.main([*args, *_expect_args(EXPECTED)])
     out = capsys.readouterr()
     assert rc == 0, out.err
@@ -229,3 +246,149 @@ def test_ui_shows_every_run(store, tmp_path, capsys):
     # the server's process group is gone
     with pytest.raises(ProcessLookupError):
         os.killpg(report["server_pid"], 0)
+
+
+# ----------------------------------------------------------------- the offline pages
+
+
+def _png(tmp_path: Path, rgb: np.ndarray) -> Path:
+    path = tmp_path / "x.png"
+    Image.fromarray(rgb.astype(np.uint8)).save(path)
+    return path
+
+
+def test_marks_count_coloured_pixels_not_grey_ones(tmp_path):
+    img = np.full((50, 80, 3), 255)
+    img[10, :] = 120  # a grey grid line
+    img[20:40, 30] = (40, 40, 40)  # grey text
+    assert ui_check.marks(_png(tmp_path, img)) == 0
+    img[25, 5:75] = (78, 121, 167)  # a blue line (70 px)
+    img[30, 5:15] = (242, 142, 43)  # an orange one (10 px)
+    assert ui_check.marks(_png(tmp_path, img)) == 80
+    assert ui_check.marks(_png(tmp_path, img).read_bytes()) == 80
+
+
+def test_blank_is_a_screenshot_of_one_colour_or_next_to_it(tmp_path):
+    img = np.full((100, 100, 3), 255)
+    assert ui_check.blank(_png(tmp_path, img))
+    img[0, :30] = 0  # 0.3 % of the pixels
+    assert ui_check.blank(_png(tmp_path, img))
+    rng = np.random.default_rng(0)
+    img[20:60, 20:60] = rng.integers(0, 255, (40, 40, 3))
+    assert not ui_check.blank(_png(tmp_path, img))
+
+
+def test_vega_plots_lists_each_embed_and_whether_it_has_data():
+    page = (
+        '<div id = "a_json"><script type = "text/javascript">\n'
+        '            var spec = {"data": {"values": [{"x": 1}]}};\n'
+        "            vegaEmbed('#a_json', spec);\n</script></div>"
+        "<div id = \"b_json\"><script>\n var spec = {};\n vegaEmbed('#b_json', spec);"
+    )
+    assert ui_check.vega_plots(page) == [("a_json", True), ("b_json", False)]
+
+
+def test_vega_source_reads_the_templates_loader_classes():
+    assert ui_check.vega_source("vega-vendored") == "vendored"
+    assert ui_check.vega_source("vega-cdn") == "cdn"
+    assert ui_check.vega_source("vega-cdn no-vega") == "none"
+    assert ui_check.vega_source(None) == "none"
+
+
+def _report_page(folder: Path, hide_lines: bool = False) -> Path:
+    """A report page with cub_n10 and cub_n14 curves; ``hide_lines`` makes the
+    browser draw none of them (a blank plot to catch)."""
+    base = load_params(ROOT / "params.yaml")
+    first = next(iter(base.settings.values()))
+    settings = {
+        n: dataclasses.replace(first, meanshapes=10) for n in ("cub_n10", "cub_n14")
+    }
+    params = dataclasses.replace(base, settings=settings)
+
+    def log(scale: float) -> list[dict]:
+        return [
+            {"epoch": e, "train/total": scale * 5 / e, "val/mask_iou": scale * 0.1 * e}
+            | {"val/selection_acc": scale * 0.9}
+            for e in range(1, 6)
+        ]
+
+    folder.mkdir(parents=True)
+    page = folder / "index.html"
+    curves = {"cub_n10": log(1.0), "cub_n14": log(0.5)}
+    write_report_page(page, [], [], params, [], {}, curves=curves)
+    if hide_lines:
+        hide = "svg.curve polyline, svg.curve circle { display: none; }"
+        page.write_text(page.read_text().replace("</style>", f"{hide}</style>"))
+    return page
+
+
+@needs_chromium
+def test_the_report_pages_curves_are_drawn_or_named_blank(tmp_path):
+    page = _report_page(tmp_path / "ok")
+    stem = tmp_path / "ok" / "ui"
+    with DevTools((1200, 800)) as dt:
+        report, problems = ui_check.check_report_page(dt, page, stem)
+        assert problems == []
+        charts = report["charts"]  # cub_n14 is in 3 tables, cub_n10 in the last
+        tables = ["table3_cub", "supp_pretrain_cub", "supp_cub_meanshapes"]
+        assert [c["table"] for c in charts] == [t for t in tables for _ in range(3)]
+        assert [c["lines"] for c in charts] == [1] * 6 + [2] * 3
+        assert all(c["marks"] >= ui_check.MIN_MARKS for c in charts)
+        shots = [Path(f"{stem}_report.png"), Path(f"{stem}_report_curves.png")]
+        assert report["screenshots"] == [str(p) for p in shots]
+        with Image.open(shots[0]) as im:
+            assert im.size == (1200, 800)
+        blank = _report_page(tmp_path / "blank", hide_lines=True)
+        _, problems = ui_check.check_report_page(dt, blank, tmp_path / "blank" / "ui")
+    assert len(problems) == 9, problems
+    assert "chart 'Total loss (train)' of table3_cub has 1 line but" in problems[0]
+    assert (
+        "chart 'Total loss (train)' of supp_cub_meanshapes has 2 lines" in problems[6]
+    )
+    assert all(p.endswith("(blank plot)") for p in problems)
+
+
+@needs_chromium
+def test_a_page_without_curves_fails(tmp_path):
+    page = tmp_path / "index.html"
+    page.write_text("<!doctype html><title>x</title><p>" + "only text " * 200)
+    with DevTools((800, 600)) as dt:
+        _, problems = ui_check.check_report_page(dt, page, tmp_path / "ui")
+    assert problems == [f"{page}: no training curves (svg.curve)"]
+
+
+@needs_chromium
+@pytest.mark.skipif(not VEGA, reason="Vega not vendored: make viewer")
+def test_pages_only_main_checks_both_pages(tmp_path, capsys):
+    from dvc_render import VegaRenderer, render_html
+
+    project = tmp_path / "project"  # dvc_plots/ beside reports/vendor/vega/
+    (project / "reports" / "vendor").mkdir(parents=True)
+    (project / "reports" / "vendor" / "vega").symlink_to(PLOTS.out)
+    rows = [{"epoch": e, "loss": 3 / e, "rev": "workspace"} for e in range(1, 6)]
+    plots = Path(
+        render_html(
+            [VegaRenderer(rows, "train.json", x="epoch", y="loss")],
+            project / "dvc_plots" / "index.html",
+            html_template=str(PLOTS.lock_dir / "template.html"),
+        )
+    )
+    report_page = _report_page(tmp_path / "report")
+    out = tmp_path / "shots" / "ui.png"
+    args = [
+        "--no-mlflow",
+        "--report-page",
+        str(report_page),
+        "--plots-page",
+        str(plots),
+    ]
+    args += ["--screenshot", str(out), "--report", str(tmp_path / "r.json")]
+    rc = ui_check.main(args)
+    printed = capsys.readouterr()
+    assert rc == 0, printed.err
+    assert "ui_check: ok, the pages' plots drawn" in printed.out
+    report = json.loads((tmp_path / "r.json").read_text())
+    assert report["pages"]["plots_page"]["vega"] == "vendored"
+    assert report["pages"]["plots_page"]["marks"]["train_json"] >= ui_check.MIN_MARKS
+    names = ["ui_report.png", "ui_report_curves.png", "ui_dvc_plots.png"]
+    assert report["screenshots"] == [str(out.parent / n) for n in names]
