@@ -148,21 +148,8 @@ stages:
         - pipeline/train_artifacts.py
         - data/preprocessed/${item.dataset}-${item.masks}
       params:
-        - settings.${key}.dataset # not the description: editing it retrains nothing
-        - settings.${key}.classes
-        - settings.${key}.masks
-        - settings.${key}.meanshapes
-        - settings.${key}.subdivision
-        - settings.${key}.pretrained
-        - settings.${key}.twin    # alias or not: the twin relation is checked at load
-        - settings.${key}.seed    # seed replicas: train.seed + seed, logged under
-        - settings.${key}.replica_of  # the setting they repeat
-        - model.nz_feat
-        - model.texture_size
-        - model.deform_hidden
-        - model.deform_dropout
-        - model.pose_dropout
-        - model.imagenet_weights
+        - settings.${key}     # every field (the descriptions are a section apart)
+        - model
         - loss.${item.dataset}
         - loss.vgg_weights
         - loss.flip_predictions
@@ -308,7 +295,7 @@ stages:
       - reports/figures
       - reports/eval
       - models
-    params: [profile, settings, loss.p3d, loss.cub, loss.vgg_weights,
+    params: [profile, settings, descriptions, loss.p3d, loss.cub, loss.vgg_weights,
              model.imagenet_weights, data.source]
     outs:
       - reports/index.html:

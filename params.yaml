@@ -99,64 +99,45 @@ eval:
 # records the alias and trains nothing.
 settings:
   aeroplane_n8:  {dataset: p3d, classes: [aeroplane],
-                  masks: maskrcnn, meanshapes: 8, subdivision: [3, 4], pretrained: true, twin: null, seed: 0, replica_of: null,
-                  description: "Table 2 indep., aeroplane, N = 8 CAD sub-types"}
+                  masks: maskrcnn, meanshapes: 8, subdivision: [3, 4], pretrained: true, twin: null, seed: 0, replica_of: null}
   car_n10:       {dataset: p3d, classes: [car],
-                  masks: maskrcnn, meanshapes: 10, subdivision: [3, 4], pretrained: true, twin: null, seed: 0, replica_of: null,
-                  description: "Table 2 indep., car, N = 10 CAD sub-types"}
+                  masks: maskrcnn, meanshapes: 10, subdivision: [3, 4], pretrained: true, twin: null, seed: 0, replica_of: null}
   aerocar_n2_maskrcnn: {dataset: p3d, classes: [aeroplane, car],
-                  masks: maskrcnn, meanshapes: 2, subdivision: [3, 4], pretrained: true, twin: null, seed: 0, replica_of: null,
-                  description: "Table 2 joint; supp. masks table (Mask R-CNN)"}
+                  masks: maskrcnn, meanshapes: 2, subdivision: [3, 4], pretrained: true, twin: null, seed: 0, replica_of: null}
   aerocar_n1: &aerocar_n1 {dataset: p3d, classes: [aeroplane, car],
-                  masks: pointrend, meanshapes: 1, subdivision: [3, 4], pretrained: true, twin: null, seed: 0, replica_of: null,
-                  description: "Table 4, 2 classes, 1 meanshape"}
+                  masks: pointrend, meanshapes: 1, subdivision: [3, 4], pretrained: true, twin: null, seed: 0, replica_of: null}
   aerocar_n2: &aerocar_n2 {dataset: p3d, classes: [aeroplane, car],
-                  masks: pointrend, meanshapes: 2, subdivision: [3, 4], pretrained: true, twin: null, seed: 0, replica_of: null,
-                  description: "Table 4, 2 classes, 2 meanshapes; supp. masks (PointRend); supp. pretrain"}
+                  masks: pointrend, meanshapes: 2, subdivision: [3, 4], pretrained: true, twin: null, seed: 0, replica_of: null}
   aerocar_n2_scratch: {dataset: p3d, classes: [aeroplane, car],
-                  masks: pointrend, meanshapes: 2, subdivision: [3, 4], pretrained: false, twin: aerocar_n2, seed: 0, replica_of: null,
-                  description: "supp. pretrain table, no ImageNet pre-training"}
+                  masks: pointrend, meanshapes: 2, subdivision: [3, 4], pretrained: false, twin: aerocar_n2, seed: 0, replica_of: null}
   auto4_n1: &auto4_n1 {dataset: p3d, classes: [bicycle, bus, car, motorbike],
-                  masks: pointrend, meanshapes: 1, subdivision: [3, 4], pretrained: true, twin: null, seed: 0, replica_of: null,
-                  description: "Table 4, 4 automotive classes, 1 meanshape"}
+                  masks: pointrend, meanshapes: 1, subdivision: [3, 4], pretrained: true, twin: null, seed: 0, replica_of: null}
   auto4_n4: &auto4_n4 {dataset: p3d, classes: [bicycle, bus, car, motorbike],
-                  masks: pointrend, meanshapes: 4, subdivision: [3, 4], pretrained: true, twin: null, seed: 0, replica_of: null,
-                  description: "Table 4 and Table 5 (3->4); supp. masks (PointRend); supp. pretrain"}
+                  masks: pointrend, meanshapes: 4, subdivision: [3, 4], pretrained: true, twin: null, seed: 0, replica_of: null}
   auto4_n4_l3: &auto4_n4_l3 {dataset: p3d, classes: [bicycle, bus, car, motorbike],
-                  masks: pointrend, meanshapes: 4, subdivision: [3, 3], pretrained: true, twin: null, seed: 0, replica_of: null,
-                  description: "Table 5, fixed level 3"}
+                  masks: pointrend, meanshapes: 4, subdivision: [3, 3], pretrained: true, twin: null, seed: 0, replica_of: null}
   auto4_n4_l4: &auto4_n4_l4 {dataset: p3d, classes: [bicycle, bus, car, motorbike],
-                  masks: pointrend, meanshapes: 4, subdivision: [4, 4], pretrained: true, twin: null, seed: 0, replica_of: null,
-                  description: "Table 5, fixed level 4"}
+                  masks: pointrend, meanshapes: 4, subdivision: [4, 4], pretrained: true, twin: null, seed: 0, replica_of: null}
   auto4_n4_maskrcnn: {dataset: p3d, classes: [bicycle, bus, car, motorbike],
-                  masks: maskrcnn, meanshapes: 4, subdivision: [3, 4], pretrained: true, twin: null, seed: 0, replica_of: null,
-                  description: "supp. masks table (Mask R-CNN)"}
+                  masks: maskrcnn, meanshapes: 4, subdivision: [3, 4], pretrained: true, twin: null, seed: 0, replica_of: null}
   auto4_n4_scratch: {dataset: p3d, classes: [bicycle, bus, car, motorbike],
-                  masks: pointrend, meanshapes: 4, subdivision: [3, 4], pretrained: false, twin: auto4_n4, seed: 0, replica_of: null,
-                  description: "supp. pretrain table, no ImageNet pre-training"}
+                  masks: pointrend, meanshapes: 4, subdivision: [3, 4], pretrained: false, twin: auto4_n4, seed: 0, replica_of: null}
   all12_n1: &all12_n1 {dataset: p3d, classes: [aeroplane, bicycle, boat, bottle, bus, car, chair,
                   diningtable, motorbike, sofa, train, tvmonitor],
-                  masks: pointrend, meanshapes: 1, subdivision: [3, 4], pretrained: true, twin: null, seed: 0, replica_of: null,
-                  description: "Table 4, 12 classes, 1 meanshape"}
+                  masks: pointrend, meanshapes: 1, subdivision: [3, 4], pretrained: true, twin: null, seed: 0, replica_of: null}
   all12_n12: &all12_n12 {dataset: p3d, classes: [aeroplane, bicycle, boat, bottle, bus, car, chair,
                   diningtable, motorbike, sofa, train, tvmonitor],
-                  masks: pointrend, meanshapes: 12, subdivision: [3, 4], pretrained: true, twin: null, seed: 0, replica_of: null,
-                  description: "Table 4, 12 classes, 12 meanshapes"}
+                  masks: pointrend, meanshapes: 12, subdivision: [3, 4], pretrained: true, twin: null, seed: 0, replica_of: null}
   cub_n1:        {dataset: cub, classes: [bird],
-                  masks: gt, meanshapes: 1, subdivision: [3, 4], pretrained: true, twin: null, seed: 0, replica_of: null,
-                  description: "Table 3 (1 meanshape); supp. CUB meanshape counts"}
+                  masks: gt, meanshapes: 1, subdivision: [3, 4], pretrained: true, twin: null, seed: 0, replica_of: null}
   cub_n10:       {dataset: cub, classes: [bird],
-                  masks: gt, meanshapes: 10, subdivision: [3, 4], pretrained: true, twin: null, seed: 0, replica_of: null,
-                  description: "supp. CUB meanshape counts"}
+                  masks: gt, meanshapes: 10, subdivision: [3, 4], pretrained: true, twin: null, seed: 0, replica_of: null}
   cub_n14:       {dataset: cub, classes: [bird],
-                  masks: gt, meanshapes: 14, subdivision: [3, 4], pretrained: true, twin: null, seed: 0, replica_of: null,
-                  description: "Table 3 (14 meanshapes); supp. CUB counts; supp. CUB pretrain"}
+                  masks: gt, meanshapes: 14, subdivision: [3, 4], pretrained: true, twin: null, seed: 0, replica_of: null}
   cub_n14_scratch: {dataset: cub, classes: [bird],
-                  masks: gt, meanshapes: 14, subdivision: [3, 4], pretrained: false, twin: cub_n14, seed: 0, replica_of: null,
-                  description: "supp. CUB pretrain table, no ImageNet pre-training"}
+                  masks: gt, meanshapes: 14, subdivision: [3, 4], pretrained: false, twin: cub_n14, seed: 0, replica_of: null}
   cub_n18:       {dataset: cub, classes: [bird],
-                  masks: gt, meanshapes: 18, subdivision: [3, 4], pretrained: true, twin: null, seed: 0, replica_of: null,
-                  description: "supp. CUB meanshape counts"}
+                  masks: gt, meanshapes: 18, subdivision: [3, 4], pretrained: true, twin: null, seed: 0, replica_of: null}
 
 # Seed replicas: the settings the claims compare (Table 4's 1-vs-N pairs, Table 5's three
 # subdivision rows, the 2-class selection) twice more, each trained with train.seed + `seed`.
@@ -164,19 +145,59 @@ settings:
 # out): outputs under seeds/, and the claims decided over the 3 seeds in seeds/README.md.
 # `<<: *name` repeats the setting (checked at load: a replica differs in its seed only).
 seeds:
-  aerocar_n1-s1: {<<: *aerocar_n1, seed: 1, replica_of: aerocar_n1, description: "aerocar_n1, seed 1"}
-  aerocar_n1-s2: {<<: *aerocar_n1, seed: 2, replica_of: aerocar_n1, description: "aerocar_n1, seed 2"}
-  aerocar_n2-s1: {<<: *aerocar_n2, seed: 1, replica_of: aerocar_n2, description: "aerocar_n2, seed 1"}
-  aerocar_n2-s2: {<<: *aerocar_n2, seed: 2, replica_of: aerocar_n2, description: "aerocar_n2, seed 2"}
-  auto4_n1-s1: {<<: *auto4_n1, seed: 1, replica_of: auto4_n1, description: "auto4_n1, seed 1"}
-  auto4_n1-s2: {<<: *auto4_n1, seed: 2, replica_of: auto4_n1, description: "auto4_n1, seed 2"}
-  auto4_n4-s1: {<<: *auto4_n4, seed: 1, replica_of: auto4_n4, description: "auto4_n4, seed 1"}
-  auto4_n4-s2: {<<: *auto4_n4, seed: 2, replica_of: auto4_n4, description: "auto4_n4, seed 2"}
-  auto4_n4_l3-s1: {<<: *auto4_n4_l3, seed: 1, replica_of: auto4_n4_l3, description: "auto4_n4_l3, seed 1"}
-  auto4_n4_l3-s2: {<<: *auto4_n4_l3, seed: 2, replica_of: auto4_n4_l3, description: "auto4_n4_l3, seed 2"}
-  auto4_n4_l4-s1: {<<: *auto4_n4_l4, seed: 1, replica_of: auto4_n4_l4, description: "auto4_n4_l4, seed 1"}
-  auto4_n4_l4-s2: {<<: *auto4_n4_l4, seed: 2, replica_of: auto4_n4_l4, description: "auto4_n4_l4, seed 2"}
-  all12_n1-s1: {<<: *all12_n1, seed: 1, replica_of: all12_n1, description: "all12_n1, seed 1"}
-  all12_n1-s2: {<<: *all12_n1, seed: 2, replica_of: all12_n1, description: "all12_n1, seed 2"}
-  all12_n12-s1: {<<: *all12_n12, seed: 1, replica_of: all12_n12, description: "all12_n12, seed 1"}
-  all12_n12-s2: {<<: *all12_n12, seed: 2, replica_of: all12_n12, description: "all12_n12, seed 2"}
+  aerocar_n1-s1: {<<: *aerocar_n1, seed: 1, replica_of: aerocar_n1}
+  aerocar_n1-s2: {<<: *aerocar_n1, seed: 2, replica_of: aerocar_n1}
+  aerocar_n2-s1: {<<: *aerocar_n2, seed: 1, replica_of: aerocar_n2}
+  aerocar_n2-s2: {<<: *aerocar_n2, seed: 2, replica_of: aerocar_n2}
+  auto4_n1-s1: {<<: *auto4_n1, seed: 1, replica_of: auto4_n1}
+  auto4_n1-s2: {<<: *auto4_n1, seed: 2, replica_of: auto4_n1}
+  auto4_n4-s1: {<<: *auto4_n4, seed: 1, replica_of: auto4_n4}
+  auto4_n4-s2: {<<: *auto4_n4, seed: 2, replica_of: auto4_n4}
+  auto4_n4_l3-s1: {<<: *auto4_n4_l3, seed: 1, replica_of: auto4_n4_l3}
+  auto4_n4_l3-s2: {<<: *auto4_n4_l3, seed: 2, replica_of: auto4_n4_l3}
+  auto4_n4_l4-s1: {<<: *auto4_n4_l4, seed: 1, replica_of: auto4_n4_l4}
+  auto4_n4_l4-s2: {<<: *auto4_n4_l4, seed: 2, replica_of: auto4_n4_l4}
+  all12_n1-s1: {<<: *all12_n1, seed: 1, replica_of: all12_n1}
+  all12_n1-s2: {<<: *all12_n1, seed: 2, replica_of: all12_n1}
+  all12_n12-s1: {<<: *all12_n12, seed: 1, replica_of: all12_n12}
+  all12_n12-s2: {<<: *all12_n12, seed: 2, replica_of: all12_n12}
+
+# What each setting and seed replica is, for people: the report page shows it and the
+# MLflow experiments quote it. Its own section, so that editing a description reruns no
+# stage that computes (only the report, which prints it).
+descriptions:
+  aeroplane_n8: "Table 2 indep., aeroplane, N = 8 CAD sub-types"
+  car_n10: "Table 2 indep., car, N = 10 CAD sub-types"
+  aerocar_n2_maskrcnn: "Table 2 joint; supp. masks table (Mask R-CNN)"
+  aerocar_n1: "Table 4, 2 classes, 1 meanshape"
+  aerocar_n2: "Table 4, 2 classes, 2 meanshapes; supp. masks (PointRend); supp. pretrain"
+  aerocar_n2_scratch: "supp. pretrain table, no ImageNet pre-training"
+  auto4_n1: "Table 4, 4 automotive classes, 1 meanshape"
+  auto4_n4: "Table 4 and Table 5 (3->4); supp. masks (PointRend); supp. pretrain"
+  auto4_n4_l3: "Table 5, fixed level 3"
+  auto4_n4_l4: "Table 5, fixed level 4"
+  auto4_n4_maskrcnn: "supp. masks table (Mask R-CNN)"
+  auto4_n4_scratch: "supp. pretrain table, no ImageNet pre-training"
+  all12_n1: "Table 4, 12 classes, 1 meanshape"
+  all12_n12: "Table 4, 12 classes, 12 meanshapes"
+  cub_n1: "Table 3 (1 meanshape); supp. CUB meanshape counts"
+  cub_n10: "supp. CUB meanshape counts"
+  cub_n14: "Table 3 (14 meanshapes); supp. CUB counts; supp. CUB pretrain"
+  cub_n14_scratch: "supp. CUB pretrain table, no ImageNet pre-training"
+  cub_n18: "supp. CUB meanshape counts"
+  aerocar_n1-s1: "aerocar_n1, seed 1"
+  aerocar_n1-s2: "aerocar_n1, seed 2"
+  aerocar_n2-s1: "aerocar_n2, seed 1"
+  aerocar_n2-s2: "aerocar_n2, seed 2"
+  auto4_n1-s1: "auto4_n1, seed 1"
+  auto4_n1-s2: "auto4_n1, seed 2"
+  auto4_n4-s1: "auto4_n4, seed 1"
+  auto4_n4-s2: "auto4_n4, seed 2"
+  auto4_n4_l3-s1: "auto4_n4_l3, seed 1"
+  auto4_n4_l3-s2: "auto4_n4_l3, seed 2"
+  auto4_n4_l4-s1: "auto4_n4_l4, seed 1"
+  auto4_n4_l4-s2: "auto4_n4_l4, seed 2"
+  all12_n1-s1: "all12_n1, seed 1"
+  all12_n1-s2: "all12_n1, seed 2"
+  all12_n12-s1: "all12_n12, seed 1"
+  all12_n12-s2: "all12_n12, seed 2"

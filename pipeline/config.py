@@ -261,12 +261,11 @@ class Setting(_Section):
     # ``replica_of: null``. Checked at load (see :func:`replica_differences`).
     seed: int
     replica_of: Optional[str]
-    description: str
 
 
 @dataclass(frozen=True)
 class Params(_Section):
-    """Everything in ``params.yaml`` after the profile is applied."""
+    """Everything in ``params.yaml``."""
 
     profile: Literal["tiny", "cpu", "paper"]
     data: DataParams
@@ -278,6 +277,9 @@ class Params(_Section):
     settings: dict[str, Setting]
     # seed replicas of settings (``replica_of``, ``seed`` >= 1): seeds/dvc.yaml's runs
     seeds: dict[str, Setting]
+    # what each setting and replica is, for people (the report page, MLflow): a
+    # section of its own, so that no computing stage depends on the wording
+    descriptions: dict[str, str]
 
     def setting(self, name: str) -> Setting:
         """The named setting or seed replica, or a ``KeyError`` listing the known names.
@@ -709,7 +711,21 @@ def _check_settings_and_build(raw: dict, src: str) -> Params:
     with untraced():  # validation is not a stage reading params
         params = _build(Params, raw, "", src)
         _check_settings(params.settings, params.seeds, src)
+        _check_descriptions(params, src)
     return params
+
+
+def _check_descriptions(params: Params, src: str) -> None:
+    """Every setting and seed replica has a description, and nothing else has one."""
+    runs = [*params.settings, *params.seeds]
+    for name in runs:
+        if name not in params.descriptions:
+            raise ParamsError(f"{src}: descriptions.{name}: missing required key")
+    for name in params.descriptions:
+        if name not in runs:
+            raise ParamsError(
+                f"{src}: descriptions.{name}: no such setting or seed replica"
+            )
 
 
 def _check_settings(
@@ -742,15 +758,15 @@ def _check_settings(
     _check_replicas(settings, seeds, src)
 
 
-# What a twin may differ in: the flag, the free text, the declaration itself.
-_NOT_COMPARED = ("pretrained", "twin", "description")
-# What a replica may differ in: its seed index, the declaration, the free text.
-_NOT_COMPARED_REPLICA = ("seed", "replica_of", "description")
+# What a twin may differ in: the flag and the declaration itself.
+_NOT_COMPARED = ("pretrained", "twin")
+# What a replica may differ in: its seed index and the declaration.
+_NOT_COMPARED_REPLICA = ("seed", "replica_of")
 
 
 def replica_differences(a: Setting, b: Setting) -> list[str]:
     """The fields in which settings ``a`` and ``b`` differ, but for the seed index,
-    the ``replica_of`` declaration and the description; [] = replicas of each other.
+    the ``replica_of`` declaration; [] = replicas of each other.
     """
     return _differences(a, b, _NOT_COMPARED_REPLICA)
 
@@ -801,7 +817,7 @@ def _check_replicas(
 
 def twin_differences(a: Setting, b: Setting) -> list[str]:
     """The fields in which settings ``a`` and ``b`` differ, but for the pretraining
-    flag, the ``twin`` declaration and the description; [] = twins.
+    flag and the ``twin`` declaration; [] = twins.
     """
     return _differences(a, b, _NOT_COMPARED)
 

@@ -39,21 +39,8 @@ stages:
         - pipeline/train_artifacts.py
         - data/preprocessed/${item.dataset}-${item.masks}
       params:
-        - seeds.${key}.dataset # not the description: editing it retrains nothing
-        - seeds.${key}.classes
-        - seeds.${key}.masks
-        - seeds.${key}.meanshapes
-        - seeds.${key}.subdivision
-        - seeds.${key}.pretrained
-        - seeds.${key}.twin    # alias or not: the twin relation is checked at load
-        - seeds.${key}.seed    # seed replicas: train.seed + seed, logged under
-        - seeds.${key}.replica_of  # the setting they repeat
-        - model.nz_feat
-        - model.texture_size
-        - model.deform_hidden
-        - model.deform_dropout
-        - model.pose_dropout
-        - model.imagenet_weights
+        - seeds.${key}     # every field (the descriptions are a section apart)
+        - model
         - loss.${item.dataset}
         - loss.vgg_weights
         - loss.flip_predictions

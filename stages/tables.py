@@ -8,6 +8,7 @@ from __future__ import annotations
 import json
 
 from pipeline.atomic import atomic_dir, write_json
+from pipeline.config import untraced
 from pipeline.reports import write_reports_readme
 from pipeline.tables import (
     build_tables,
@@ -48,10 +49,9 @@ def main() -> None:
         mlflow.log_artifacts(str(TABLES), artifact_path="tables")
         mlflow.log_artifact(str(REPORTS / "README.md"))
         log_input_data(mlflow, METRICS, "tables")
-    describe_experiments(
-        {t.name: t.caption for t in SPECS},
-        {n: s.description for n, s in params.settings.items()},
-    )
+    with untraced():  # for MLflow only: no output here depends on the descriptions
+        notes = {n: params.descriptions[n] for n in params.settings}
+    describe_experiments({t.name: t.caption for t in SPECS}, notes)
     print(f"wrote {len(tables)} tables to {TABLES}")
 
 

@@ -46,23 +46,10 @@ from stages.tracking.runs import RUN_REF_FILE, active_run_ref, stage_run
 # The params the train stage reads, as dvc.yaml lists them (``${key}`` = the setting,
 # ``${item.dataset}`` = its dataset; the seeds pipeline reads ``seeds.`` for ``settings.``);
 # tests check this list against both dvc.yaml files. Not the description: editing it
-# retrains nothing.
+# retrains nothing (it is in `descriptions:`, a section apart).
 TRAIN_PARAMS = (
-    "settings.${key}.dataset",
-    "settings.${key}.classes",
-    "settings.${key}.masks",
-    "settings.${key}.meanshapes",
-    "settings.${key}.subdivision",
-    "settings.${key}.pretrained",
-    "settings.${key}.twin",
-    "settings.${key}.seed",
-    "settings.${key}.replica_of",
-    "model.nz_feat",
-    "model.texture_size",
-    "model.deform_hidden",
-    "model.deform_dropout",
-    "model.pose_dropout",
-    "model.imagenet_weights",
+    "settings.${key}",
+    "model",
     "loss.${item.dataset}",
     "loss.vgg_weights",
     "loss.flip_predictions",
@@ -162,7 +149,7 @@ def main(name: str) -> None:
         mlflow.log_params(
             {
                 **flatten(values_of(params.to_dict(), keys)),
-                **{f"setting.{k}": v for k, v in fields.items() if k != "description"},
+                **{f"setting.{k}": v for k, v in fields.items()},
                 "pretrained_used": uses_imagenet(setting, params),
                 "percept_enabled": params.loss.vgg_weights is not None,
                 "seed_used": tp.seed,  # train.seed + the replica's seed index

@@ -133,7 +133,6 @@ def run(
         twin=None,
         seed=0,
         replica_of=None,
-        description="a tiny test run",
     )
     job = TrainJob(
         train_ds=FakeCrops(n_train, kill=kill, bad=bad),

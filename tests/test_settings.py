@@ -132,16 +132,15 @@ def _bird(**kw):
         twin=None,
         seed=0,
         replica_of=None,
-        description="",
     )
     return Setting(
         dataset="cub", classes=("bird",), meanshapes=14, masks="gt", **{**fields, **kw}
     )
 
 
-def test_twin_compares_the_whole_record_but_flag_twin_and_description():
-    base = _bird(description="ImageNet")
-    scratch = _bird(pretrained=False, twin="a", description="scratch")
+def test_twin_compares_the_whole_record_but_flag_and_twin():
+    base = _bird()
+    scratch = _bird(pretrained=False, twin="a")
     assert twin_differences(scratch, base) == []
     for field, value in (
         ("meanshapes", 10),
@@ -177,7 +176,6 @@ def test_a_new_field_takes_part_in_the_twin_relation():
             twin=None,
             seed=0,
             replica_of=None,
-            description="",
         )
         return Knobbed(
             dataset="cub",

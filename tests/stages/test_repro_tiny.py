@@ -97,12 +97,21 @@ SEEDS_KEPT = ("aerocar_n1-s1", "aerocar_n2-s1")
 
 
 def _keep_seeds(path: Path, keep: tuple[str, ...]) -> None:
-    """Drop the other ``seeds:`` entries of params.yaml (one line each)."""
+    """Drop the other ``seeds:`` entries of params.yaml and their descriptions (one
+    line each), keeping the text of everything else."""
     lines = path.read_text().splitlines(keepends=True)
-    start = lines.index("seeds:\n")
-    kept = [ln for ln in lines[start + 1 :] if ln.split(":")[0].strip() in keep]
-    assert len(kept) == len(keep), kept
-    path.write_text("".join(lines[: start + 1] + kept))
+    start, end = lines.index("seeds:\n"), lines.index("descriptions:\n")
+    seeds = {ln.split(":")[0].strip() for ln in lines[start + 1 : end] if ln.strip()}
+    dropped = seeds - set(keep) - {""}
+    assert set(keep) <= seeds, keep
+    kept = [
+        ln
+        for i, ln in enumerate(lines)
+        if not (
+            (start < i) and ln.startswith("  ") and ln.split(":")[0].strip() in dropped
+        )
+    ]
+    path.write_text("".join(kept))
 
 
 def test_every_table_has_a_number_or_reason(repo):
@@ -146,7 +155,7 @@ def test_second_repro_is_noop_and_edits_are_local(repo):
         dst, env, "params.yaml", row, row.replace("[aeroplane, car]", "[car]")
     )
     assert own <= changed <= own | {"tables", "figures", "report"}, changed
-    # a description is read by the reports only: nothing retrains or re-evaluates
+    # a description is printed by the report page only: nothing else reruns
     changed = _status_after(
         dst,
         env,
@@ -154,12 +163,7 @@ def test_second_repro_is_noop_and_edits_are_local(repo):
         '"Table 4, 2 classes, 1 meanshape"',
         '"Table 4, 2 classes, 1 meanshape (edited)"',
     )
-    assert changed and changed <= {
-        "tables",
-        "figures",
-        "report",
-        "seeds/dvc.yaml:claims",
-    }, changed
+    assert changed == {"report"}, changed
 
 
 def _groups(changed: set[str]) -> set[str]:

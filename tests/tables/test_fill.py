@@ -129,7 +129,6 @@ def _bird(**kw):
             "twin": None,
             "seed": 0,
             "replica_of": None,
-            "description": "",
             **kw,
         }
     )
@@ -187,7 +186,6 @@ def test_per_class_columns_come_from_the_setting_that_trained_the_class():
         twin=None,
         seed=0,
         replica_of=None,
-        description="",
     )
     plane = dataclasses.replace(car, classes=("aeroplane",))
     params = dataclasses.replace(base, settings={"p": plane, "c": car})
