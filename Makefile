@@ -52,7 +52,7 @@ repro: $(STAMP) viewer
 # more, and the claims decided over the seeds (seeds/README.md). Its own pipeline
 # (seeds/dvc.yaml), after whatever of the default one it needs.
 repro-seeds: $(STAMP)
-	PATH="$(CURDIR)/$(BIN):$$PATH" $(BIN)/dvc repro seeds/dvc.yaml
+	PATH="$(CURDIR)/$(BIN):$$PATH" $(if $(filter 1,$(JOBS)),$(BIN)/dvc repro seeds/dvc.yaml,$(BIN)/python -m tools.repro_parallel --jobs $(JOBS) seeds/dvc.yaml)
 
 # The researcher's path on real-format fixture data: every setting through the whole graph
 # on the paper profile (256 px) with a short schedule, in a temporary copy (tools/rehearse.py).

@@ -87,9 +87,21 @@ def repo(tmp_path_factory):
     _keep_seeds(dst / "params.yaml", SEEDS_KEPT)
     _run(["git", "add", "-A"], dst, env)
     _run(["git", "commit", "-qm", "copy"], dst, env)
-    _run([str(BIN / "dvc"), "repro"], dst, env, timeout=1500)
-    _run([str(BIN / "dvc"), "repro", "seeds/dvc.yaml"], dst, env, timeout=900)
+    # both pipelines through the parallel runner, as `make repro` runs them: the seed
+    # replicas' trainings start as soon as their data are there
+    _run(
+        [str(BIN / "python"), "-m", "tools.repro_parallel", "--jobs", GRAPH_JOBS]
+        + ["dvc.yaml", "seeds/dvc.yaml"],
+        dst,
+        env,
+        timeout=1800,
+    )
     return dst, env
+
+
+# Stages side by side in the whole-graph run: the 2 cores of CI (the other test worker
+# shares them; every stage computes on one thread, train.cpu_threads).
+GRAPH_JOBS = os.environ.get("MCMR_TEST_GRAPH_JOBS", "2")
 
 
 # The seeds pipeline on two replicas (CI time): one seed more of the 2-class pair.
