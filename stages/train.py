@@ -88,52 +88,24 @@ def main(name: str) -> None:
     setting = params.setting(name)
     replica = is_replica(name, params)
     paths = run_paths(name, replica)
-    out, plots = paths.model, paths.plots
-    # the params this stage reads (dvc.yaml), nothing else: tags the MLflow run
+    # the params this stage reads (dvc.yaml), nothing else: the run's and scratch's key
     keys = train_params(name, setting.dataset, replica)
     digest = params.digest(keys)
-    nproc = params.train.nproc_per_node
-    if wants_torchrun(nproc):
-        relaunch("stages.train", [name], nproc)
+    if wants_torchrun(params.train.nproc_per_node):
+        relaunch("stages.train", [name], params.train.nproc_per_node)
     exit_with_launcher()
     main_rank = is_main_rank()  # stage_run gives the other ranks a no-op tracker
     twin = alias_of(name, params)
-    if twin is not None and not main_rank:
-        return
     if twin is not None:
-        tags = {"mcmr.setting": name, "mcmr.alias_of": twin}
-        with stage_run(
-            experiment_of(name), name, f"train@{name}", digest, tags=tags
-        ) as mlflow:
-            mlflow.log_params({"alias_of": twin, "pretrained_used": False})
-            with atomic_dir(out) as tmp:
-                write_alias(tmp, twin)
-                write_json(tmp / RUN_REF_FILE, active_run_ref())
-        write_json(plots, [])
-        print(
-            f"train@{name}: same run as {twin} (no ImageNet weights); nothing to train"
-        )
+        if main_rank:
+            _write_alias(name, twin, digest, paths)
         return
     folder = DATA / "preprocessed" / mask_set(setting)
     scratch = SCRATCH / "train" / name / f"{digest}-{folder_md5(folder)[:12]}"
     if main_rank:  # fit's barrier holds the other ranks until this is done
         _prepare(scratch)
-    # a seed replica trains with train.seed + its seed index, logged under its base
-    pp, tp = params.preprocess, params.train.for_seed(setting.seed)
+    job = _job(params, setting, folder, scratch, keys, name)
     base = seed_base(name, params)
-    train_ds = CropDataset(
-        folder,
-        "train",
-        setting.classes,
-        augment=True,
-        jitter_factor=pp.jitter_factor,
-        flip_probability=pp.flip_probability,
-        seed=tp.seed,
-    )
-    val_ds = CropDataset(folder, "val", setting.classes)
-    # tiny profiles can have an empty val split
-    val_ds = val_ds if len(val_ds) else None
-    device = "cuda" if torch.cuda.is_available() else "cpu"
     tags = {
         "mcmr.setting": name,
         "mcmr.tables": ",".join(tables_of(base)),
@@ -143,35 +115,9 @@ def main(name: str) -> None:
     with stage_run(
         experiment_of(base), name, f"train@{name}", digest, tags=tags
     ) as mlflow:
-        # the values dvc.lock records for this stage, under the same keys, then the
-        # setting's fields under setting-independent names (to compare across runs)
-        fields = params.to_dict()["seeds" if replica else "settings"][name]
-        mlflow.log_params(
-            {
-                **flatten(values_of(params.to_dict(), keys)),
-                **{f"setting.{k}": v for k, v in fields.items()},
-                "pretrained_used": uses_imagenet(setting, params),
-                "percept_enabled": params.loss.vgg_weights is not None,
-                "seed_used": tp.seed,  # train.seed + the replica's seed index
-            }
-        )
+        mlflow.log_params(_logged_params(params, name, keys, job.train_params.seed))
         if main_rank:
             log_input_data(mlflow, folder, "train")
-        job = TrainJob(
-            train_ds=train_ds,
-            val_ds=val_ds,
-            setting=setting,
-            model_params=params.model,
-            loss_weights=params.loss_weights(setting.dataset),
-            loss_params=params.loss,
-            train_params=tp,
-            image_size=pp.image_size,
-            out_dir=scratch,
-            resume=True,
-            device=device,
-            # the values this stage ran with (its dvc.yaml params), nothing else
-            params_dict={"params": values_of(params.to_dict(), keys), "setting": name},
-        )
         result = fit(
             job,
             log_metrics=lambda m, step: mlflow.log_metrics(
@@ -183,20 +129,80 @@ def main(name: str) -> None:
         )
         if main_rank:
             mlflow.log_params({"resumed_from_epoch": result.resumed_from})
-            _publish(scratch, out, result, active_run_ref())
-            log_checkpoint(mlflow, out / result.checkpoint.name, f"train@{name}")
-    if not main_rank:
-        return
-    write_json(
-        plots,
-        [
+            _publish(scratch, paths.model, result, active_run_ref())
+            log_checkpoint(
+                mlflow, paths.model / result.checkpoint.name, f"train@{name}"
+            )
+    if main_rank:
+        history = [
             {"epoch": h.get("epoch"), **flat_numbers(h, keep_nan=True)}
             for h in result.history
-        ],
+        ]
+        write_json(paths.plots, history)
+        print(
+            f"train@{name}: {result.epochs} epochs, {result.steps} steps, "
+            f"level {result.level}"
+        )
+
+
+def _write_alias(name: str, twin: str, digest: str, paths) -> None:
+    """A setting that repeats ``twin`` exactly: its alias record, no training."""
+    tags = {"mcmr.setting": name, "mcmr.alias_of": twin}
+    with stage_run(experiment_of(name), name, f"train@{name}", digest, tags=tags) as m:
+        m.log_params({"alias_of": twin, "pretrained_used": False})
+        with atomic_dir(paths.model) as tmp:
+            write_alias(tmp, twin)
+            write_json(tmp / RUN_REF_FILE, active_run_ref())
+    write_json(paths.plots, [])
+    print(f"train@{name}: same run as {twin} (no ImageNet weights); nothing to train")
+
+
+def _job(params, setting, folder: Path, scratch: Path, keys, name: str) -> TrainJob:
+    """What ``fit`` trains: the splits of ``folder``, the setting's params, ``scratch``.
+
+    A seed replica trains with ``train.seed`` + its seed index.
+    """
+    pp, tp = params.preprocess, params.train.for_seed(setting.seed)
+    train_ds = CropDataset(
+        folder,
+        "train",
+        setting.classes,
+        augment=True,
+        jitter_factor=pp.jitter_factor,
+        flip_probability=pp.flip_probability,
+        seed=tp.seed,
     )
-    print(
-        f"train@{name}: {result.epochs} epochs, {result.steps} steps, level {result.level}"
+    val_ds = CropDataset(folder, "val", setting.classes)
+    return TrainJob(
+        train_ds=train_ds,
+        val_ds=val_ds if len(val_ds) else None,  # tiny data can have no val split
+        setting=setting,
+        model_params=params.model,
+        loss_weights=params.loss_weights(setting.dataset),
+        loss_params=params.loss,
+        train_params=tp,
+        image_size=pp.image_size,
+        out_dir=scratch,
+        resume=True,
+        device="cuda" if torch.cuda.is_available() else "cpu",
+        # the values this stage ran with (its dvc.yaml params), nothing else
+        params_dict={"params": values_of(params.to_dict(), keys), "setting": name},
     )
+
+
+def _logged_params(params, name: str, keys, seed_used: int) -> dict:
+    """MLflow params: the values dvc.lock records for this stage, under its keys; the
+    setting's fields under setting-independent names (to compare across settings)."""
+    d = params.to_dict()
+    fields = d["seeds" if name in d["seeds"] else "settings"][name]
+    setting = params.setting(name)
+    return {
+        **flatten(values_of(d, keys)),
+        **{f"setting.{k}": v for k, v in fields.items()},
+        "pretrained_used": uses_imagenet(setting, params),
+        "percept_enabled": params.loss.vgg_weights is not None,
+        "seed_used": seed_used,  # train.seed + the replica's seed index
+    }
 
 
 def _prepare(scratch: Path) -> None:
