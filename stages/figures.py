@@ -15,7 +15,7 @@ from pipeline.figures import (
     weights_figure,
 )
 from pipeline.reports import figure_name
-from pipeline.settings import base_settings, read_alias
+from pipeline.settings import base_settings, read_alias, tables_of
 from stages.common import DATA, MODELS, REPORTS, params_or_exit
 
 FIGURES = REPORTS / "figures"
@@ -42,7 +42,13 @@ def main() -> None:
                 continue
             with np.load(npz) as z:
                 arrays = {k: z[k] for k in z.files}
-            meanshape_figure(arrays, tmp / figure_name("meanshapes", name), name)
+            meanshape_figure(
+                arrays,
+                tmp / figure_name("meanshapes", name),
+                name,
+                tables_of(name),
+                params.settings[name].classes,
+            )
             qualitative_figure(arrays, tmp / figure_name("qualitative", name))
             weights_figure(arrays, tmp / figure_name("weights", name), name)
             if not evolution_figure(
