@@ -2,7 +2,7 @@
 
 MLflow only: nothing here writes a file DVC tracks (under ``data/``, ``models/``,
 ``reports/``), so no stage lists this package in its deps and editing it reruns
-nothing (``MLFLOW_ONLY`` in tests/test_dvc_graph.py; tests/stages/tracking/
+nothing (``MLFLOW_ONLY`` in tools/dvc_graph.py; tests/stages/tracking/
 test_package.py checks the writes).
 
 - :mod:`.store`: where runs go (the embedded SQLite store or ``MLFLOW_TRACKING_URI``).
