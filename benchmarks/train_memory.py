@@ -81,7 +81,6 @@ def _child(args) -> None:
         twin=None,
         seed=0,
         replica_of=None,
-        description="train_memory benchmark",
     )
     with tempfile.TemporaryDirectory() as out:
         job = dict(
@@ -108,8 +107,10 @@ def _run(args, steps: int) -> float:
     cmd = [sys.executable, __file__, "--child", "--steps", str(steps)]
     cmd += ["--batch", str(args.batch), "--size", str(args.size)]
     cmd += ["--threads", str(args.threads), "--tree", args.tree]
-    out = subprocess.run(cmd, check=True, capture_output=True, text=True).stdout
-    return json.loads(out.strip().splitlines()[-1])["peak_mib"]
+    p = subprocess.run(cmd, capture_output=True, text=True)
+    if p.returncode:
+        sys.exit(p.stderr)  # the child's traceback, its error last
+    return json.loads(p.stdout.strip().splitlines()[-1])["peak_mib"]
 
 
 def main() -> None:
