@@ -28,12 +28,14 @@ written; and the forward pass alone at batch ``--batch``.
 The forward's encoder, texture decoder and deformation (meanshape + DeformNet) are
 timed on their own too. ``--clock cpu`` times the latency table in process CPU time
 (steadier on a loaded machine). Prints the thread count. Checkpoint loading is a
-one-time cost, printed apart.
+one-time cost, printed apart. ``--json`` also prints the figures as one JSON object,
+the last line of stdout (times in seconds).
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import math
 import shutil
 import statistics
@@ -104,6 +106,7 @@ def _bench(tmp: Path) -> None:
         default="wall",
         help="clock of the latency table (the throughput lines are always wall time)",
     )
+    ap.add_argument("--json", action="store_true", help="also print one JSON line")
     args = ap.parse_args()
 
     import torch
@@ -227,6 +230,25 @@ def _bench(tmp: Path) -> None:
     for bs, r in rates.items():
         print(f"  batch {bs:<3} {r:6.2f} images/s")
     print(f"  forward only, batch {args.batch}: {fwd_rate:6.2f} images/s")
+    if args.json:
+        print(
+            json.dumps(
+                dict(
+                    threads=torch.get_num_threads(),
+                    size=args.size,
+                    meanshapes=args.meanshapes,
+                    level=args.level,
+                    clock=args.clock,
+                    latency_s=t,
+                    pipeline_s=full,
+                    no_turntable_s=no_tt,
+                    folder=args.folder,
+                    batch=args.batch,
+                    images_per_s={str(bs): r for bs, r in rates.items()},
+                    forward_images_per_s=fwd_rate,
+                )
+            )
+        )
 
 
 if __name__ == "__main__":

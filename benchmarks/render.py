@@ -1,7 +1,7 @@
 """Soft rasterizer speed vs one ResNet-18 SGD step, measured side by side.
 
 Usage: python benchmarks/render.py [--device cpu|cuda] [--sizes 64 128 256]
-       [--batch 16] [--repeats 5] [--threads T]
+       [--batch 16] [--repeats 5] [--threads T] [--json]
 
 Scene: a randomly deformed level-4 icosphere (642 verts, 1280 faces) under random
 rotations, projected to fill about half the image width, batch 16. For each image
@@ -13,7 +13,8 @@ Times are the best of ``--repeats`` interleaved runs (render, render, ResNet,
 size runs in a fresh subprocess so that the peak-memory figure (CPU: growth of
 ``ru_maxrss`` over one silhouette and one textured render, before the ResNet
 exists; CUDA: ``max_memory_allocated`` of the ``--device`` given, e.g. ``cuda:1``,
-above what was allocated before them) belongs to that size alone.
+above what was allocated before them) belongs to that size alone. ``--json`` also
+prints every size's measurements as one JSON object, the last line of stdout.
 """
 
 from __future__ import annotations
@@ -172,6 +173,7 @@ def main() -> None:
     ap.add_argument("--batch", type=int, default=16)
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--threads", type=int, default=None)
+    ap.add_argument("--json", action="store_true", help="also print one JSON line")
     ap.add_argument("--worker", type=int, default=None, help=argparse.SUPPRESS)
     args = ap.parse_args()
     import torch
@@ -191,6 +193,7 @@ def main() -> None:
         f"{'resnet':>7} {'sil/res':>8} {'tex/res':>8} | {'cpu sil/res':>11} "
         f"{'cpu tex/res':>11} | {'peak MB':>8}"
     )
+    results = []
     for size in args.sizes:
         cmd = [
             sys.executable,
@@ -208,12 +211,17 @@ def main() -> None:
             cmd += ["--threads", str(args.threads)]
         out = subprocess.run(cmd, check=True, capture_output=True, text=True).stdout
         r = json.loads(out.strip().splitlines()[-1])
+        results.append(r)
         print(
             f"{r['size']:>5} {r['pairs']:>9} {r['coverage']:>6.3f} {r['t_sil']:>8.3f} "
             f"{r['t_tex']:>8.3f} {r['t_res']:>7.3f} {r['t_sil'] / r['t_res']:>8.3f} "
             f"{r['t_tex'] / r['t_res']:>8.3f} | {r['c_sil'] / r['c_res']:>11.3f} "
             f"{r['c_tex'] / r['c_res']:>11.3f} | {r['peak_mb']:>8.0f}",
             flush=True,
+        )
+    if args.json:
+        print(
+            json.dumps({"device": args.device, "batch": args.batch, "sizes": results})
         )
 
 

@@ -14,7 +14,8 @@ at one step, measured in the same invocation: a one-step run never holds a previ
 step's outputs, so ``peak(steps) - peak(1)`` is what later steps keep alive beyond the
 first (the renderer state of a previous step, a leak). ``--tree`` runs the child
 against another checkout's ``pipeline/`` (e.g. ``git archive`` of an older commit), to
-compare before and after a change.
+compare before and after a change. ``--json`` also prints both peaks as one JSON
+object, the last line of stdout.
 """
 
 from __future__ import annotations
@@ -120,6 +121,7 @@ def main() -> None:
     ap.add_argument("--size", type=int, default=64)
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--tree", default=str(ROOT), help="checkout whose pipeline/ runs")
+    ap.add_argument("--json", action="store_true", help="also print one JSON line")
     ap.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.child:
@@ -135,6 +137,19 @@ def main() -> None:
         f"peak RSS: 1 step {base:.0f} MiB | {args.steps} steps {peak:.0f} MiB | "
         f"extra {peak - base:+.0f} MiB | ratio {peak / base:.3f}"
     )
+    if args.json:
+        print(
+            json.dumps(
+                dict(
+                    threads=args.threads,
+                    batch=args.batch,
+                    size=args.size,
+                    steps=args.steps,
+                    peak_mib=peak,
+                    one_step_mib=base,
+                )
+            )
+        )
 
 
 if __name__ == "__main__":

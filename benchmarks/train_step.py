@@ -20,12 +20,14 @@ profile's ``train.deterministic`` (``--profile``, default params.yaml's own), as
 ``fit`` does: on CUDA ``true`` sets none, ``"strict"`` the deterministic ones.
 ``--breakdown`` adds the step cut into its components (encoder, selector,
 deformation, pose, texture decoder, render + losses, Adam), each forward and
-backward timed on its own (median ms).
+backward timed on its own (median ms). ``--json`` also prints every size's result
+as one JSON object, the last line of stdout.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import math
 import resource
 import statistics
@@ -288,6 +290,7 @@ def main(argv=None) -> None:
         action="store_true",
         help="also time each component's forward and backward (median ms)",
     )
+    ap.add_argument("--json", action="store_true", help="also print one JSON line")
     args = ap.parse_args(argv)
     global _clock
     _clock = CLOCKS[args.clock]
@@ -304,9 +307,11 @@ def main(argv=None) -> None:
         f"level {args.level}, repeats {args.repeats} x {args.rounds} (median), "
         f"train.deterministic {mode!r}, clock {args.clock}"
     )
+    results = []
     for size in sizes:
         with deterministic_flags(mode, device):  # as fit runs the profile
             r = bench(size, args, device)
+        results.append(r)
         mcmr_ms, res_ms = r["mcmr_s"] * 1e3, r["resnet_s"] * 1e3
         print(
             f"{r['size']:4d} px: MCMR step {mcmr_ms:8.1f} ms "
@@ -331,6 +336,19 @@ def main(argv=None) -> None:
                 + ", ".join(cells),
                 flush=True,
             )
+    if args.json:
+        print(
+            json.dumps(
+                dict(
+                    device=str(device),
+                    threads=torch.get_num_threads(),
+                    level=args.level,
+                    meanshapes=args.meanshapes,
+                    clock=args.clock,
+                    sizes=results,
+                )
+            )
+        )
 
 
 if __name__ == "__main__":
