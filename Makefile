@@ -82,6 +82,14 @@ test: lint viewer
 test-fast: $(STAMP)
 	OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 $(BIN)/python -m pytest -n $(TEST_WORKERS) --dist loadfile -m "not graph and not slow" $(PYTEST_ARGS)
 
+# The benchmarks as one table, docs/benchmarks.md (benchmarks/run_all.py), on
+# BENCH_THREADS torch threads each; BENCH_ARGS=--quick takes the smallest sizes. Not
+# part of `make test`: it measures this machine.
+BENCH_THREADS ?= 1
+.PHONY: bench
+bench: $(STAMP)
+	$(BIN)/python -m benchmarks.run_all --threads $(BENCH_THREADS) $(BENCH_ARGS)
+
 # One formatter and linter for the whole tree (ruff; settings in pyproject.toml).
 lint: $(STAMP)
 	$(BIN)/ruff format --check .
