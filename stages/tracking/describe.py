@@ -12,7 +12,7 @@ from __future__ import annotations
 from collections.abc import Mapping
 
 from pipeline.settings import OTHER_EXPERIMENT, PAPER_TABLES, setting_experiment
-from stages.tracking.store import tracking_uri
+from stages.tracking.store import use_store
 
 KIND_TAG = "mlflow.experimentKind"
 KIND = "custom_model_development"  # model training: the UI opens on the runs table
@@ -143,7 +143,7 @@ def describe_experiments(
     """
     import mlflow
 
-    mlflow.set_tracking_uri(tracking_uri())
+    use_store(mlflow)
     client = mlflow.MlflowClient()
     names = {t.experiment for t in PAPER_TABLES} | {TABLES_EXPERIMENT, OTHER_EXPERIMENT}
     done = {}

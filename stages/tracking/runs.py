@@ -33,7 +33,7 @@ from pathlib import Path
 
 from stages.tracking.describe import ensure_experiment_tags, experiment_tags
 from stages.tracking.provenance import git_commit, provenance_tags
-from stages.tracking.store import artifact_root, tracking_uri
+from stages.tracking.store import artifact_root, use_store
 
 # In models/<setting>/: the MLflow run the model was trained in (active_run_ref).
 RUN_REF_FILE = "mlflow_run.json"
@@ -162,7 +162,7 @@ def stage_run(
         return
     import mlflow
 
-    mlflow.set_tracking_uri(tracking_uri())
+    use_store(mlflow)
     found = _live_run(mlflow.MlflowClient(), run_id) if run_id else None
     extra = dict(tags or {})
     if found is not None:

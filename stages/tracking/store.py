@@ -8,6 +8,7 @@ elsewhere keeps its artifacts in ``mlartifacts/`` beside the database file, and
 
 from __future__ import annotations
 
+import fcntl
 import os
 from pathlib import Path
 
@@ -19,6 +20,29 @@ def tracking_uri() -> str:
     """``MLFLOW_TRACKING_URI`` or the embedded SQLite store."""
     default = f"{SQLITE_PREFIX}{REPO / 'mlflow.db'}"
     return os.environ.get("MLFLOW_TRACKING_URI") or default
+
+
+def use_store(mlflow, uri: str | None = None) -> str:
+    """Point ``mlflow`` at the store (default: :func:`tracking_uri`), opened safely.
+
+    Stages run side by side (``make repro JOBS=N``), and MLflow creates or migrates a
+    SQLite store's tables when it first opens it: two processes doing that at once
+    fail (``table _alembic_tmp_experiments already exists``). A SQLite store is
+    therefore first opened under an exclusive lock on ``<db>.lock`` beside it;
+    MLflow keeps the opened store for the rest of the process.
+
+    Returns:
+        The tracking URI.
+    """
+    uri = uri or tracking_uri()
+    mlflow.set_tracking_uri(uri)
+    db = sqlite_path(uri)
+    if db is not None:
+        db.parent.mkdir(parents=True, exist_ok=True)
+        with open(db.with_name(db.name + ".lock"), "a") as lock:
+            fcntl.flock(lock, fcntl.LOCK_EX)  # released when the file closes
+            mlflow.MlflowClient(tracking_uri=uri).search_experiments(max_results=1)
+    return uri
 
 
 def sqlite_path(uri: str) -> Path | None:

@@ -22,3 +22,27 @@ def test_sqlite_path():
     assert store.sqlite_path("sqlite:///rel.db") == Path("rel.db").resolve()
     assert store.sqlite_path("sqlite:///:memory:") is None
     assert store.sqlite_path("file:///tmp/mlruns") is None
+
+
+def test_processes_opening_a_new_sqlite_store_at_once_all_succeed(tmp_path):
+    """Stages side by side open a store that does not exist yet: the first creates
+    its tables under the lock, the others wait and then find them."""
+    import subprocess
+    import sys
+
+    uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
+    code = (
+        "import mlflow\n"
+        "from stages.tracking.store import use_store\n"
+        f"use_store(mlflow, {uri!r})\n"
+        "mlflow.MlflowClient().search_experiments()\n"
+    )
+    procs = [
+        subprocess.Popen(
+            [sys.executable, "-c", code], stderr=subprocess.PIPE, text=True
+        )
+        for _ in range(4)
+    ]
+    errors = [p.communicate(timeout=300)[1] for p in procs]
+    assert [p.returncode for p in procs] == [0] * 4, errors
+    assert (tmp_path / "mlflow.db.lock").exists()
