@@ -102,9 +102,11 @@ def main() -> None:
         if (PLOTS / f"{name}.json").exists()
     }
     figures = sorted(p.name for p in (REPORTS / "figures").glob("*.png"))
+    perf_path = REPORTS / "perf.json"  # the perf stage's measurement
+    perf = json.loads(perf_path.read_text()) if perf_path.exists() else None
     write_report_page(
         PAGE,
-        build_tables(metrics, params),
+        build_tables(metrics, params, perf),
         summarize_claims(metrics),
         params,
         figures,

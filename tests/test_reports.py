@@ -73,7 +73,6 @@ def _setting(**kw) -> Setting:
         twin=None,
         seed=0,
         replica_of=None,
-        description="Birds, 1 meanshape",
     )
     return Setting(**{**base, **kw})
 
@@ -84,9 +83,11 @@ def _params():
         base,
         settings={
             "birds": _setting(),
-            "birds_scratch": _setting(
-                pretrained=False, twin="birds", description="<b>scratch</b> & co"
-            ),
+            "birds_scratch": _setting(pretrained=False, twin="birds"),
+        },
+        descriptions={
+            "birds": "Birds, 1 meanshape",
+            "birds_scratch": "<b>scratch</b> & co",
         },
     )
 
@@ -230,6 +231,7 @@ def _cub_params():
             "cub_n14": _setting(meanshapes=14),
             "cub_n14_scratch": _setting(meanshapes=14, pretrained=False),
         },
+        descriptions={n: n for n in ("cub_n1", "cub_n14", "cub_n14_scratch")},
     )
 
 

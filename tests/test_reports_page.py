@@ -60,7 +60,7 @@ def build_page(folder: Path, with_viewer: bool) -> Path:
     base = load_params(ROOT / "params.yaml")
     first = next(iter(base.settings.values()))
     params = dataclasses.replace(
-        base, settings={SETTING: dataclasses.replace(first, description="fake")}
+        base, settings={SETTING: first}, descriptions={SETTING: "fake"}
     )
     table = FilledTable(
         "table9_fake",
@@ -121,9 +121,10 @@ def curves_page(folder: Path) -> Path:
     params = dataclasses.replace(
         base,
         settings={
-            name: dataclasses.replace(first, meanshapes=n, description="fake")
+            name: dataclasses.replace(first, meanshapes=n)
             for name, n in (("cub_n10", 10), ("cub_n14", 14))
         },
+        descriptions={"cub_n10": "fake", "cub_n14": "fake"},
     )
 
     def log(scale: float) -> list[dict]:
