@@ -300,3 +300,167 @@ stages:
     outs:
       - reports/index.html:
           cache: false
+
+# Training curves for `dvc plots show` / `dvc plots diff`, one chart per paper table and
+# metric, its settings overlaid (a *_scratch twin trains nothing without ImageNet weights).
+plots:
+  - table2_p3d_iou3d, total loss:
+      x: epoch
+      y:
+        reports/plots/aeroplane_n8.json: train/total
+        reports/plots/car_n10.json: train/total
+        reports/plots/aerocar_n2_maskrcnn.json: train/total
+  - table2_p3d_iou3d, val mask IoU:
+      x: epoch
+      y:
+        reports/plots/aeroplane_n8.json: val/mask_iou
+        reports/plots/car_n10.json: val/mask_iou
+        reports/plots/aerocar_n2_maskrcnn.json: val/mask_iou
+  - table2_p3d_iou3d, val selection accuracy:
+      x: epoch
+      y:
+        reports/plots/aeroplane_n8.json: val/selection_acc
+        reports/plots/car_n10.json: val/selection_acc
+        reports/plots/aerocar_n2_maskrcnn.json: val/selection_acc
+  - table3_cub, total loss:
+      x: epoch
+      y:
+        reports/plots/cub_n1.json: train/total
+        reports/plots/cub_n14.json: train/total
+  - table3_cub, val mask IoU:
+      x: epoch
+      y:
+        reports/plots/cub_n1.json: val/mask_iou
+        reports/plots/cub_n14.json: val/mask_iou
+  - table3_cub, val selection accuracy:
+      x: epoch
+      y:
+        reports/plots/cub_n14.json: val/selection_acc
+  - table4_meanshapes, total loss:
+      x: epoch
+      y:
+        reports/plots/aerocar_n1.json: train/total
+        reports/plots/aerocar_n2.json: train/total
+        reports/plots/auto4_n1.json: train/total
+        reports/plots/auto4_n4.json: train/total
+        reports/plots/all12_n1.json: train/total
+        reports/plots/all12_n12.json: train/total
+  - table4_meanshapes, val mask IoU:
+      x: epoch
+      y:
+        reports/plots/aerocar_n1.json: val/mask_iou
+        reports/plots/aerocar_n2.json: val/mask_iou
+        reports/plots/auto4_n1.json: val/mask_iou
+        reports/plots/auto4_n4.json: val/mask_iou
+        reports/plots/all12_n1.json: val/mask_iou
+        reports/plots/all12_n12.json: val/mask_iou
+  - table4_meanshapes, val selection accuracy:
+      x: epoch
+      y:
+        reports/plots/aerocar_n2.json: val/selection_acc
+        reports/plots/auto4_n4.json: val/selection_acc
+        reports/plots/all12_n12.json: val/selection_acc
+  - table5_subdivision, total loss:
+      x: epoch
+      y:
+        reports/plots/auto4_n4_l3.json: train/total
+        reports/plots/auto4_n4_l4.json: train/total
+        reports/plots/auto4_n4.json: train/total
+  - table5_subdivision, val mask IoU:
+      x: epoch
+      y:
+        reports/plots/auto4_n4_l3.json: val/mask_iou
+        reports/plots/auto4_n4_l4.json: val/mask_iou
+        reports/plots/auto4_n4.json: val/mask_iou
+  - table5_subdivision, val selection accuracy:
+      x: epoch
+      y:
+        reports/plots/auto4_n4_l3.json: val/selection_acc
+        reports/plots/auto4_n4_l4.json: val/selection_acc
+        reports/plots/auto4_n4.json: val/selection_acc
+  - supp_masks, total loss:
+      x: epoch
+      y:
+        reports/plots/aerocar_n2_maskrcnn.json: train/total
+        reports/plots/aerocar_n2.json: train/total
+        reports/plots/auto4_n4_maskrcnn.json: train/total
+        reports/plots/auto4_n4.json: train/total
+  - supp_masks, val mask IoU:
+      x: epoch
+      y:
+        reports/plots/aerocar_n2_maskrcnn.json: val/mask_iou
+        reports/plots/aerocar_n2.json: val/mask_iou
+        reports/plots/auto4_n4_maskrcnn.json: val/mask_iou
+        reports/plots/auto4_n4.json: val/mask_iou
+  - supp_masks, val selection accuracy:
+      x: epoch
+      y:
+        reports/plots/aerocar_n2_maskrcnn.json: val/selection_acc
+        reports/plots/aerocar_n2.json: val/selection_acc
+        reports/plots/auto4_n4_maskrcnn.json: val/selection_acc
+        reports/plots/auto4_n4.json: val/selection_acc
+  - supp_pretrain_p3d, total loss:
+      x: epoch
+      y:
+        reports/plots/aerocar_n2.json: train/total
+        reports/plots/auto4_n4.json: train/total
+  - supp_pretrain_p3d, val mask IoU:
+      x: epoch
+      y:
+        reports/plots/aerocar_n2.json: val/mask_iou
+        reports/plots/auto4_n4.json: val/mask_iou
+  - supp_pretrain_p3d, val selection accuracy:
+      x: epoch
+      y:
+        reports/plots/aerocar_n2.json: val/selection_acc
+        reports/plots/auto4_n4.json: val/selection_acc
+  - supp_pretrain_cub, total loss:
+      x: epoch
+      y:
+        reports/plots/cub_n14.json: train/total
+  - supp_pretrain_cub, val mask IoU:
+      x: epoch
+      y:
+        reports/plots/cub_n14.json: val/mask_iou
+  - supp_pretrain_cub, val selection accuracy:
+      x: epoch
+      y:
+        reports/plots/cub_n14.json: val/selection_acc
+  - supp_cub_meanshapes, total loss:
+      x: epoch
+      y:
+        reports/plots/cub_n1.json: train/total
+        reports/plots/cub_n10.json: train/total
+        reports/plots/cub_n14.json: train/total
+        reports/plots/cub_n18.json: train/total
+  - supp_cub_meanshapes, val mask IoU:
+      x: epoch
+      y:
+        reports/plots/cub_n1.json: val/mask_iou
+        reports/plots/cub_n10.json: val/mask_iou
+        reports/plots/cub_n14.json: val/mask_iou
+        reports/plots/cub_n18.json: val/mask_iou
+  - supp_cub_meanshapes, val selection accuracy:
+      x: epoch
+      y:
+        reports/plots/cub_n10.json: val/selection_acc
+        reports/plots/cub_n14.json: val/selection_acc
+        reports/plots/cub_n18.json: val/selection_acc
+  - supp_classification, total loss:
+      x: epoch
+      y:
+        reports/plots/aerocar_n2.json: train/total
+        reports/plots/auto4_n4.json: train/total
+        reports/plots/all12_n12.json: train/total
+  - supp_classification, val mask IoU:
+      x: epoch
+      y:
+        reports/plots/aerocar_n2.json: val/mask_iou
+        reports/plots/auto4_n4.json: val/mask_iou
+        reports/plots/all12_n12.json: val/mask_iou
+  - supp_classification, val selection accuracy:
+      x: epoch
+      y:
+        reports/plots/aerocar_n2.json: val/selection_acc
+        reports/plots/auto4_n4.json: val/selection_acc
+        reports/plots/all12_n12.json: val/selection_acc
