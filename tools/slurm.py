@@ -46,6 +46,7 @@ import re
 import shutil
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 TRAIN = "train"  # the foreach group of the train stages
@@ -199,6 +200,21 @@ def make_worktree(root: Path, path: Path, commit: str, cache: str | None) -> Non
         )
 
 
+def _submit_capped(executor, fn, job_args: list[tuple], cap: int) -> list:
+    """One job ``fn(*args)`` an entry of ``job_args``, at most ``cap`` running at once.
+
+    For submitit's local executor, which starts every job it is given at once (SLURM
+    caps an array itself, ``slurm_array_parallelism``). Returns when the last job is
+    submitted.
+    """
+    submitted: list = []
+    for args in job_args:
+        while sum(not job.done() for job in submitted) >= cap:
+            time.sleep(0.5)
+        submitted.append(executor.submit(fn, *args))
+    return submitted
+
+
 def submit(args: argparse.Namespace) -> int:
     root = Path(_git("rev-parse", "--show-toplevel"))
     status = _git("status", "--porcelain", "--untracked-files=no", cwd=root)
@@ -252,13 +268,13 @@ def submit(args: argparse.Namespace) -> int:
         params["mem_gb"] = args.mem_gb
     executor.update_parameters(**params)
     threads = max(1, args.cpus_per_task // nproc) if args.cpus_per_task else None
-    submitted = executor.map_array(
-        slurm.run_job,
-        worktrees,
-        jobs,
-        [args.remote] * len(jobs),
-        [threads] * len(jobs),
-    )
+    job_args = [worktrees, jobs, [args.remote] * len(jobs), [threads] * len(jobs)]
+    if executor.cluster == "local" and args.array_parallelism:
+        submitted = _submit_capped(
+            executor, slurm.run_job, list(zip(*job_args)), args.array_parallelism
+        )
+    else:
+        submitted = executor.map_array(slurm.run_job, *job_args)
     for job, targets, wt in zip(submitted, jobs, worktrees):
         print(f"job {job.job_id}: {' '.join(targets)} in {wt}", flush=True)
     remote = f" --remote {args.remote}" if args.remote else ""
