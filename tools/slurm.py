@@ -40,7 +40,6 @@ cache (``_uncached_outs``).
 from __future__ import annotations
 
 import argparse
-import logging
 import os
 import re
 import shutil
@@ -312,13 +311,10 @@ def missing_runs(stages: list[str], remote: str | None) -> dict[str, str]:
         stage -> why.
     """
     from dvc.repo import Repo, lock_repo
-    from dvc.stage.cache import RunCacheNotFoundError, _can_hash
+    from dvc.stage.cache import _can_hash
 
     repo = Repo()
     missing = {}
-    dvc_log = logging.getLogger("dvc")
-    level = dvc_log.level
-    dvc_log.setLevel(logging.WARNING)  # restore(dry=True) would say "checking out"
     try:
         with lock_repo(repo):
             if remote:
@@ -340,19 +336,18 @@ def missing_runs(stages: list[str], remote: str | None) -> dict[str, str]:
                 ):
                     missing[name] = "a cache: false output: DVC saves no run of it"
                     continue
-                stage.save_deps()
-                if remote:
-                    found = repo.stage_cache._load(stage) is not None
-                else:
-                    try:
-                        repo.stage_cache.restore(stage, dry=True)
-                        found = True
-                    except RunCacheNotFoundError:
-                        found = False
+                stage.save_deps()  # the run cache's key: the deps' hashes here
+                # the entry itself, not StageCache.restore(dry=True): with the deps
+                # saved, restore takes a stage that has an entry in dvc.lock for
+                # unchanged and checks the outputs of that entry (an earlier run's)
+                run = repo.stage_cache._load(stage)
+                found = run is not None and (
+                    bool(remote)  # the outputs come with `dvc repro --pull`
+                    or repo.stage_cache._create_stage(run, stage.wdir).outs_cached()
+                )
                 if not found:
                     missing[name] = "no finished run in the run cache"
     finally:
-        dvc_log.setLevel(level)
         repo.close()
     return missing
 
