@@ -149,6 +149,10 @@ def rehearsal_params(
         raw["seeds"] = {  # the seed replicas of the kept settings (not rehearsed)
             k: v for k, v in raw["seeds"].items() if v["replica_of"] in kept
         }
+        runs = {*raw["settings"], *raw["seeds"]}
+        raw["descriptions"] = {
+            k: v for k, v in raw["descriptions"].items() if k in runs
+        }
     return raw
 
 

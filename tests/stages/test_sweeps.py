@@ -63,6 +63,8 @@ def swept(tmp_path_factory):
     raw["seeds"] = {
         k: v for k, v in raw["seeds"].items() if v["replica_of"] in SETTINGS
     }
+    runs = {*raw["settings"], *raw["seeds"]}
+    raw["descriptions"] = {k: v for k, v in raw["descriptions"].items() if k in runs}
     (dst / "params.yaml").write_text(yaml.safe_dump(raw, sort_keys=False))
     env = {
         **os.environ,
