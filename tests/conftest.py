@@ -38,18 +38,21 @@ LONGEST_FIRST = (
     "tests/stages/test_sweeps.py",
     "tests/tools/test_rehearse.py",
     "tests/stages/test_stage_scripts.py",
+    "tests/stages/test_slurm_tiny.py",
 )
 
 
 # The modules that run the whole DVC graph (the tiny `dvc repro` with its seeds, a sweep
 # of DVC experiments, the real-format rehearsal, every stage once on a cut tiny
-# workspace): marked `graph`. `make test-fast` leaves them out, with the other
-# end-to-end checks (marked `slow` in their modules).
+# workspace, train jobs in worktrees and then the collector on such a workspace):
+# marked `graph`. `make test-fast` leaves them out, with the other end-to-end checks
+# (marked `slow` in their modules).
 GRAPH = (
     "tests/stages/test_repro_tiny.py",
     "tests/stages/test_sweeps.py",
     "tests/tools/test_rehearse.py",
     "tests/stages/test_stage_scripts.py",
+    "tests/stages/test_slurm_tiny.py",
 )
 
 
