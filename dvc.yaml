@@ -265,7 +265,7 @@ stages:
       - models
       - data/synth/p3d
       - data/synth/cub
-    params: [profile, settings, data.source]
+    params: [settings, data.source]
     outs:
       - reports/figures:
           cache: false

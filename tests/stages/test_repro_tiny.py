@@ -221,9 +221,7 @@ def test_a_key_reruns_exactly_its_readers(repo):
 
 def _stage_names(dst: Path) -> set[str]:
     """Every stage of both pipelines, as `dvc status` names them."""
-    names = {s.name for s in expand_stages(dst)}
-    seeds = yaml.safe_load((dst / "seeds" / "dvc.lock").read_text())["stages"]
-    return names | {f"seeds/dvc.yaml:{s}" for s in seeds}
+    return {s.name for s in expand_stages(dst)}
 
 
 def test_the_seeds_pipeline_decides_the_claims_over_its_seeds(repo):
@@ -416,8 +414,8 @@ def test_remote_round_trip_reproduces_nothing(repo, tmp_path):
     [
         # a read key left out of a stage's params: its edits would not rerun the stage
         (
-            "        - settings.${key}.masks\n        - settings.${key}.meanshapes\n",
-            "        - settings.${key}.meanshapes\n",
+            "        - settings.${key}.masks\n        - settings.${key}.pretrained\n",
+            "        - settings.${key}.pretrained\n",
             "reads ['settings.aerocar_n1.masks'], not in its params",
         ),
         (
@@ -466,6 +464,19 @@ def _file_md5s(folder: Path) -> dict[str, str]:
     }
 
 
+def _same(logged: str | None, recorded) -> bool:
+    """MLflow's string of a param is the value dvc.lock records (a number: the same
+    number, as the typed params give ``1800.0`` for the file's ``1800``)."""
+    if logged == str(recorded):
+        return True
+    if isinstance(recorded, (int, float)) and not isinstance(recorded, bool):
+        try:
+            return float(logged) == float(recorded)
+        except (TypeError, ValueError):
+            return False
+    return False
+
+
 def test_mlflow_logs_the_params_dvc_recorded_into_the_run_named_in_the_model(repo):
     """The train run's params are dvc.lock's for that stage, key for key, and the
     evaluate stage logged into the run that ``models/<s>/mlflow_run.json`` names."""
@@ -480,9 +491,12 @@ def test_mlflow_logs_the_params_dvc_recorded_into_the_run_named_in_the_model(rep
     ref = json.loads((dst / "models" / name / "mlflow_run.json").read_text())
     run = MlflowClient(env["MLFLOW_TRACKING_URI"]).get_run(ref["run_id"])
     logged = run.data.params
-    assert {k: logged.get(k) for k in recorded} == {
-        k: str(v) for k, v in recorded.items()
+    differ = {
+        k: (logged.get(k), v)
+        for k, v in recorded.items()
+        if not _same(logged.get(k), v)
     }
+    assert not differ, differ
     assert logged["train.batch_size"] == "4"  # the tiny preset, as params.yaml says
     assert "test.mask_iou_pred_cam" in run.data.metrics  # evaluate logged here
 

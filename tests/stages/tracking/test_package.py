@@ -60,11 +60,29 @@ def file_writes(source: str) -> list[str]:
     return [f"{line}: {what}" for line, what in sorted(found)]
 
 
+# The one writer allowed: the MLflow store's own lock file, beside the SQLite database
+# (the repository root's mlflow.db by default; tests/stages/tracking/test_store.py).
+STORE_WRITER = (Path("stages/tracking/store.py"), "use_store")
+
+
+def _lines_of(path: Path, function: str) -> range:
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.FunctionDef) and node.name == function:
+            return range(node.lineno, node.end_lineno + 1)
+    raise AssertionError(f"{path}: no function {function}: update STORE_WRITER")
+
+
 def test_the_package_has_no_file_writes():
     files = [p for d in MLFLOW_ONLY for p in sorted((ROOT / d).rglob("*.py"))]
     assert any(p.name == "runs.py" for p in files), "MLFLOW_ONLY moved: update"
+    allowed = _lines_of(ROOT / STORE_WRITER[0], STORE_WRITER[1])
     problems = [
-        f"{p.relative_to(ROOT)}:{w}" for p in files for w in file_writes(p.read_text())
+        f"{p.relative_to(ROOT)}:{w}"
+        for p in files
+        for w in file_writes(p.read_text())
+        if not (
+            p.relative_to(ROOT) == STORE_WRITER[0] and int(w.split(":")[0]) in allowed
+        )
     ]
     assert not problems, "\n".join(problems)
 
