@@ -22,7 +22,8 @@ from pipeline.config import apply_preset, load_presets
 
 ROOT = Path(__file__).resolve().parents[2]
 BIN = Path(sys.executable).parent
-SETTINGS = ("aerocar_n1", "cub_n1")  # one per dataset
+# one per dataset; auto4_n4 is the one the perf stage measures (PERF_SETTING)
+SETTINGS = ("auto4_n4", "cub_n1")
 SWEEP = ("train.meanshape_lr_scale", (5.0, 20.0))
 
 pytestmark = pytest.mark.slow
