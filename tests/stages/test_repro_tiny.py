@@ -23,6 +23,7 @@ import yaml
 from pipeline.config import load_params
 from pipeline.reports import FIGURE_KINDS, figure_name
 from pipeline.settings import base_settings
+from tests.stages._workspace import copy_repository, require_git_and_dvc, stage_env
 from tools.dvc_graph import (
     compare_params,
     expand_stages,
@@ -55,33 +56,11 @@ def _trace_dir(dst: Path) -> Path:
 
 @pytest.fixture(scope="module")
 def repo(tmp_path_factory):
-    if shutil.which("git") is None or not (BIN / "dvc").exists():
-        pytest.skip("needs git and dvc in the venv")
+    require_git_and_dvc()
     dst = tmp_path_factory.mktemp("repro") / "repo"
-    files = subprocess.run(
-        ["git", "ls-files", "--cached", "--others", "--exclude-standard"],
-        cwd=ROOT,
-        capture_output=True,
-        text=True,
-        check=True,
-    ).stdout.split()
-    for f in files:
-        src = ROOT / f
-        if src.is_file():
-            (dst / f).parent.mkdir(parents=True, exist_ok=True)
-            shutil.copy2(src, dst / f)
-    env = {
-        **os.environ,
-        "PATH": f"{BIN}:{os.environ['PATH']}",
-        "OMP_NUM_THREADS": "1",
-        "MLFLOW_TRACKING_URI": f"sqlite:///{dst / 'mlflow.db'}",
-        "GIT_AUTHOR_NAME": "ci",
-        "GIT_AUTHOR_EMAIL": "ci@example.invalid",
-        "GIT_COMMITTER_NAME": "ci",
-        "GIT_COMMITTER_EMAIL": "ci@example.invalid",
-    }
+    copy_repository(dst)
+    env = stage_env(dst)
     env["MCMR_PARAMS_TRACE"] = str(_trace_dir(dst))
-    env.pop("MCMR_ARTIFACT_ROOT", None)
     _run(["git", "init", "-q"], dst, env)
     _run([str(BIN / "python"), "-m", "pipeline", "profile", "tiny"], dst, env)
     _keep_seeds(dst / "params.yaml", SEEDS_KEPT)

@@ -19,9 +19,7 @@ that has run the graph before.
 
 import configparser
 import json
-import os
 import re
-import shutil
 import subprocess
 import sys
 from datetime import datetime
@@ -30,6 +28,7 @@ from pathlib import Path
 import pytest
 import yaml
 
+from tests.stages._workspace import copy_repository, require_git_and_dvc, stage_env
 from tests.stages.test_stage_scripts import SEEDS_KEPT, SETTINGS_KEPT, _cut
 from tools.slurm import parse_dvc_output
 
@@ -66,18 +65,7 @@ def _run(cmd, cwd, env, timeout=600):
 
 def _copy(dst: Path, env: dict[str, str]) -> None:
     """The repository's files in ``dst``, at `tiny`, cut, committed."""
-    files = subprocess.run(
-        ["git", "ls-files", "--cached", "--others", "--exclude-standard"],
-        cwd=ROOT,
-        capture_output=True,
-        text=True,
-        check=True,
-    ).stdout.split()
-    for f in files:
-        src = ROOT / f
-        if src.is_file():
-            (dst / f).parent.mkdir(parents=True, exist_ok=True)
-            shutil.copy2(src, dst / f)
+    copy_repository(dst)
     _run(["git", "init", "-q"], dst, env)
     _run([str(BIN / "python"), "-m", "pipeline", "profile", "tiny"], dst, env)
     _cut(dst / "params.yaml", SETTINGS_KEPT + SEEDS_KEPT)
@@ -99,24 +87,11 @@ def _window(log: Path) -> tuple[datetime, datetime]:
 @pytest.fixture(scope="module")
 def cluster(tmp_path_factory):
     """The copy, its env, and what ``submit`` and ``collect`` printed."""
-    if shutil.which("git") is None or not (BIN / "dvc").exists():
-        pytest.skip("needs git and dvc in the venv")
+    require_git_and_dvc()
     pytest.importorskip("submitit")
     tmp = tmp_path_factory.mktemp("slurm")
     dst, jobs = tmp / "repo", tmp / "jobs"
-    env = {
-        **os.environ,
-        "PATH": f"{BIN}:{os.environ['PATH']}",
-        "OMP_NUM_THREADS": "1",
-        "MKL_NUM_THREADS": "1",
-        "MLFLOW_TRACKING_URI": f"sqlite:///{dst / 'mlflow.db'}",
-        "GIT_AUTHOR_NAME": "ci",
-        "GIT_AUTHOR_EMAIL": "ci@example.invalid",
-        "GIT_COMMITTER_NAME": "ci",
-        "GIT_COMMITTER_EMAIL": "ci@example.invalid",
-    }
-    env.pop("MCMR_ARTIFACT_ROOT", None)
-    env.pop("MCMR_PARAMS_TRACE", None)
+    env = stage_env(dst) | {"MKL_NUM_THREADS": "1"}
     _copy(dst, env)
     lock = yaml.safe_load((dst / "dvc.lock").read_text())["stages"]
     assert TRAINS <= set(lock), "dvc.lock records no earlier run of the trainings"

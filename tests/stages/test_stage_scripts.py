@@ -13,8 +13,6 @@ their stages, the params lists) are tests/stages/test_repro_tiny.py's.
 """
 
 import contextlib
-import os
-import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -24,6 +22,7 @@ import yaml
 
 from pipeline.config import load_params
 from pipeline.settings import PERF_SETTING, alias_of
+from tests.stages._workspace import copy_repository, require_git_and_dvc, stage_env
 from tools.dvc_graph import expand_stages
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -100,33 +99,10 @@ def _cut(path: Path, keep: tuple[str, ...]) -> None:
 @pytest.fixture(scope="module")
 def workspace(tmp_path_factory):
     """(root, env, {stage: (upstream stages, declared outs)}) of the cut copy."""
-    if shutil.which("git") is None or not (BIN / "dvc").exists():
-        pytest.skip("needs git and dvc in the venv")
+    require_git_and_dvc()
     dst = tmp_path_factory.mktemp("stages") / "repo"
-    files = subprocess.run(
-        ["git", "ls-files", "--cached", "--others", "--exclude-standard"],
-        cwd=ROOT,
-        capture_output=True,
-        text=True,
-        check=True,
-    ).stdout.split()
-    for f in files:
-        src = ROOT / f
-        if src.is_file():
-            (dst / f).parent.mkdir(parents=True, exist_ok=True)
-            shutil.copy2(src, dst / f)
-    env = {
-        **os.environ,
-        "PATH": f"{BIN}:{os.environ['PATH']}",
-        "OMP_NUM_THREADS": "1",
-        "MLFLOW_TRACKING_URI": f"sqlite:///{dst / 'mlflow.db'}",
-        "GIT_AUTHOR_NAME": "ci",
-        "GIT_AUTHOR_EMAIL": "ci@example.invalid",
-        "GIT_COMMITTER_NAME": "ci",
-        "GIT_COMMITTER_EMAIL": "ci@example.invalid",
-    }
-    env.pop("MCMR_ARTIFACT_ROOT", None)
-    env.pop("MCMR_PARAMS_TRACE", None)
+    copy_repository(dst)
+    env = stage_env(dst)
     _check(["git", "init", "-q"], dst, env)
     _check([str(BIN / "python"), "-m", "pipeline", "profile", "tiny"], dst, env)
     _cut(dst / "params.yaml", SETTINGS_KEPT + SEEDS_KEPT)

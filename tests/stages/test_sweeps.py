@@ -7,8 +7,6 @@ settings keep it short: the queue reruns only what the swept key reaches.
 """
 
 import json
-import os
-import shutil
 import subprocess
 import sys
 import time
@@ -19,6 +17,7 @@ import pytest
 import yaml
 
 from pipeline.config import apply_preset, load_presets
+from tests.stages._workspace import copy_repository, require_git_and_dvc, stage_env
 
 ROOT = Path(__file__).resolve().parents[2]
 BIN = Path(sys.executable).parent
@@ -41,20 +40,9 @@ def _run(cmd, cwd, env, timeout=900):
 
 @pytest.fixture(scope="module")
 def swept(tmp_path_factory):
-    if shutil.which("git") is None or not (BIN / "dvc").exists():
-        pytest.skip("needs git and dvc in the venv")
+    require_git_and_dvc()
     dst = tmp_path_factory.mktemp("sweep") / "repo"
-    files = subprocess.run(
-        ["git", "ls-files", "--cached", "--others", "--exclude-standard"],
-        cwd=ROOT,
-        capture_output=True,
-        text=True,
-        check=True,
-    ).stdout.split()
-    for f in files:
-        if (ROOT / f).is_file() and not f.startswith("reports/"):
-            (dst / f).parent.mkdir(parents=True, exist_ok=True)
-            shutil.copy2(ROOT / f, dst / f)
+    copy_repository(dst, skip=("reports/",))
     presets = load_presets(dst / "profiles.yaml")
     raw = yaml.safe_load(
         apply_preset((dst / "params.yaml").read_text(), presets, "tiny")
@@ -67,18 +55,7 @@ def swept(tmp_path_factory):
     runs = {*raw["settings"], *raw["seeds"]}
     raw["descriptions"] = {k: v for k, v in raw["descriptions"].items() if k in runs}
     (dst / "params.yaml").write_text(yaml.safe_dump(raw, sort_keys=False))
-    env = {
-        **os.environ,
-        "PATH": f"{BIN}:{os.environ['PATH']}",
-        "OMP_NUM_THREADS": "1",
-        "MLFLOW_TRACKING_URI": f"sqlite:///{dst / 'mlflow.db'}",
-        "GIT_AUTHOR_NAME": "ci",
-        "GIT_AUTHOR_EMAIL": "ci@example.invalid",
-        "GIT_COMMITTER_NAME": "ci",
-        "GIT_COMMITTER_EMAIL": "ci@example.invalid",
-    }
-    env.pop("MCMR_ARTIFACT_ROOT", None)
-    env.pop("MCMR_PARAMS_TRACE", None)
+    env = stage_env(dst)
     dvc = str(BIN / "dvc")
     _run(["git", "init", "-q"], dst, env)
     _run(["git", "add", "-A"], dst, env)
