@@ -1,7 +1,7 @@
 """Run the DVC graph up to N stages at a time, every stage through DVC itself.
 
 Usage: python -m tools.repro_parallel [--jobs N|auto] [--pull] [--launch-all]
-           [--show-logs] [targets ...] [--dvcfile seeds/dvc.yaml]
+           [--show-logs] [--summary FILE] [targets ...] [--dvcfile seeds/dvc.yaml]
 
 The graph is DVC's own (``Repo().index.graph``, the stages of ``targets``, default
 ``dvc.yaml``, and everything upstream of them, frozen stages cut off as ``dvc repro``
@@ -24,15 +24,17 @@ and as many of the N slots. ``--jobs auto``: one job a GPU, else one a core, at 
 A failed stage stops what depends on it, not the rest; the exit status is then 1 and
 the last line names the failed stages and the ones skipped because of them. Each
 stage's output goes to ``.dvc/tmp/repro_parallel/<stage>.log`` (printed in full with
-``--show-logs``, its tail on failure). SIGINT/SIGTERM stop the running stages (DVC
-writes no ``dvc.lock`` entry for a stage cut short) and exit 128 + the signal; a
-second run finishes the graph.
+``--show-logs``, its tail on failure); ``--summary FILE`` writes what became of each
+stage of the plan as JSON (:meth:`Runner.summary`). SIGINT/SIGTERM stop the running
+stages (DVC writes no ``dvc.lock`` entry for a stage cut short) and exit 128 + the
+signal; a second run finishes the graph.
 """
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
+import json
 import os
 import re
 import shutil
@@ -168,6 +170,14 @@ def _outcome(log: Path) -> str:
     return "done"
 
 
+def _write_json(path: Path, data: dict) -> None:
+    """``data`` to ``path`` through a temporary file and a rename: whole or absent."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(json.dumps(data, indent=1, sort_keys=True) + "\n")
+    os.replace(tmp, path)
+
+
 def _tail(log: Path, n: int = TAIL_LINES) -> str:
     lines = log.read_text(errors="replace").splitlines() if log.exists() else []
     return "\n".join("    " + line for line in lines[-n:])
@@ -263,6 +273,7 @@ class Runner:
         pull: bool = False,
         show_logs: bool = False,
         progress: Progress | None = None,
+        summary_path: Path | None = None,
     ) -> None:
         self.nodes = {n.name: n for n in nodes}
         self.dependants: dict[str, set[str]] = {name: set() for name in self.nodes}
@@ -286,11 +297,14 @@ class Runner:
         self.gpu_load = dict.fromkeys(gpus, 0)
         self.pull = pull
         self.show_logs = show_logs
+        self.summary_path = summary_path
         self.progress = progress or Progress()
         self.state = {name: "pending" for name in self.order}
         self.running: dict[str, _Job] = {}
         self.failed: list[str] = []
         self.skipped: dict[str, str] = {}  # stage -> the failed stage it needed
+        self.ended: dict[str, dict] = {}  # stage -> its outcome, seconds and log
+        self.up_to_date = [n.name for n in nodes if not n.launch]
         self.signum = 0  # the signal that stops the run
         self.stopping = False
         self.forced = False  # a second signal: SIGKILL at once
@@ -372,10 +386,13 @@ class Runner:
             took = time.monotonic() - job.start
             if self.show_logs:
                 self.progress.line(f"log of {name}:\n{_tail(job.log, 10**6)}")
+            self.ended[name] = {"seconds": round(took, 1), "log": str(job.log)}
             if rc == 0:
                 self.state[name] = "done"
+                outcome = _outcome(job.log)
+                self.ended[name]["outcome"] = outcome
                 self.progress.ended(
-                    name, "done", f"done    {name} ({took:.1f} s, {_outcome(job.log)})"
+                    name, "done", f"done    {name} ({took:.1f} s, {outcome})"
                 )
             elif self.signum:
                 self.state[name] = "interrupted"
@@ -453,7 +470,24 @@ class Runner:
                 signal.signal(s, handler)
         return self._summary()
 
+    def summary(self) -> dict:
+        """What became of each stage of the plan: ``{"elapsed_s", "stages": {name:
+        {"state", ...}}}``. ``state`` is ``up to date`` (not launched: `dvc status`
+        listed neither it nor anything upstream), ``done``, ``failed``, ``skipped``
+        (with ``needs``: the failed stage upstream), ``interrupted`` or ``pending``
+        (a run stopped by a signal); a launched stage that ended also has
+        ``seconds``, ``log`` and, when done, ``outcome`` (``ran``, ``restored from
+        the run cache``, ``unchanged``: how DVC got its outputs)."""
+        stages: dict[str, dict] = {n: {"state": "up to date"} for n in self.up_to_date}
+        for name, state in self.state.items():
+            stages[name] = {"state": state, **self.ended.get(name, {})}
+            if name in self.skipped:
+                stages[name]["needs"] = self.skipped[name]
+        return {"elapsed_s": round(self.progress.elapsed(), 1), "stages": stages}
+
     def _summary(self) -> int:
+        if self.summary_path is not None:
+            _write_json(self.summary_path, self.summary())
         c = self.progress.counts
         self.progress.line(
             f"finished: {c['done']} done, {c['failed']} failed, "
@@ -505,6 +539,12 @@ def main(argv: list[str] | None = None) -> int:
         action="store_true",
         help="print each stage's DVC output at its end",
     )
+    parser.add_argument(
+        "--summary",
+        type=Path,
+        metavar="FILE",
+        help="write what became of each stage as JSON (state, outcome, seconds, log)",
+    )
     args = parser.parse_args(argv)
     targets = [*args.targets, *args.dvcfile] or ["dvc.yaml"]
     cores, gpus = cpu_count(), visible_gpus()
@@ -528,7 +568,14 @@ def main(argv: list[str] | None = None) -> int:
         + (f"GPUs {','.join(gpus)}" if gpus else "no GPU")
     )
     return Runner(
-        nodes, jobs, cores, gpus, args.pull, args.show_logs, progress=progress
+        nodes,
+        jobs,
+        cores,
+        gpus,
+        args.pull,
+        args.show_logs,
+        progress=progress,
+        summary_path=args.summary,
     ).run()
 
 

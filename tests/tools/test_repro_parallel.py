@@ -109,9 +109,19 @@ def test_a_failed_stage_stops_its_dependants_not_the_rest(tmp_path):
         "ok": stage("ok", 1.0, ["a"]),
     }
     repo = toy(tmp_path / "fail", stages)
-    r = _run(repo, "--jobs", "2")
+    r = _run(repo, "--jobs", "2", "--summary", str(tmp_path / "summary.json"))
     assert r.returncode == 1
     assert "error: failed: bad; skipped because of them: after_bad" in r.stderr
+    got = json.loads((tmp_path / "summary.json").read_text())["stages"]
+    assert {n: s["state"] for n, s in got.items()} == {
+        "a": "done",
+        "ok": "done",
+        "bad": "failed",
+        "after_bad": "skipped",
+    }
+    assert got["a"]["outcome"] == got["ok"]["outcome"] == "ran"
+    assert got["after_bad"]["needs"] == "bad"
+    assert "exited with 3" in (repo / got["bad"]["log"]).read_text()  # relative to it
     assert "FAILED  bad" in r.stdout and "exited with 3" in r.stdout  # the log's tail
     assert not (repo / "rec" / "after_bad.started").exists()
     outs = _lock_outs(repo)
