@@ -28,32 +28,33 @@ def repo_params() -> Params:
     return load_params(ROOT / "params.yaml", "cpu")
 
 
-# The longest modules, longest first (setup included; measured in CI's --durations).
-# Collected before the rest, and `make test` keeps that order (--no-loadscope-reorder),
-# so the first worker starts the tiny whole-graph run at once and the other worker
-# takes every other file meanwhile, instead of the tiny run starting after a few of
-# them (pytest-xdist's default order is by test count per file).
+# The modules that look at the one run of the `tiny` graph (tests/stages/conftest.py,
+# `tiny_graph`): one pytest-xdist group, so that one worker runs them and builds it once.
+# In this order: each stage as itself, the graph as a whole, then the sweep, which
+# commits the copy's results and queues experiments on top of them.
+TINY_GRAPH = (
+    "tests/stages/test_stage_scripts.py",
+    "tests/stages/test_repro_tiny.py",
+    "tests/stages/test_sweeps.py",
+)
+
+# The longest groups first (setup included; measured in CI's --durations): the tiny
+# graph, then the modules that build workspaces of their own. Collected before the
+# rest, and `make test` keeps that order (--dist loadgroup --no-loadscope-reorder), so
+# the first worker starts the tiny graph at once and the other worker takes the next
+# modules meanwhile, instead of pytest-xdist's default order (by test count).
 LONGEST_FIRST = (
-    "tests/stages/test_repro_tiny.py",
-    "tests/stages/test_sweeps.py",
-    "tests/tools/test_rehearse.py",
-    "tests/stages/test_stage_scripts.py",
+    *TINY_GRAPH,
     "tests/stages/test_slurm_tiny.py",
+    "tests/tools/test_rehearse.py",
 )
 
 
-# The modules that run the whole DVC graph (the tiny `dvc repro` with its seeds, a sweep
-# of DVC experiments, the real-format rehearsal, every stage once on a cut tiny
-# workspace, train jobs in worktrees and then the collector on such a workspace):
-# marked `graph`. `make test-fast` leaves them out, with the other end-to-end checks
-# (marked `slow` in their modules).
-GRAPH = (
-    "tests/stages/test_repro_tiny.py",
-    "tests/stages/test_sweeps.py",
-    "tests/tools/test_rehearse.py",
-    "tests/stages/test_stage_scripts.py",
-    "tests/stages/test_slurm_tiny.py",
-)
+# The modules that run the whole DVC graph (the tiny `dvc repro` with its seeds and the
+# modules that look at it, the real-format rehearsal, train jobs in worktrees and then
+# the collector on a cut tiny workspace): marked `graph`. `make test-fast` leaves them
+# out, with the other end-to-end checks (marked `slow` in their modules).
+GRAPH = LONGEST_FIRST
 
 
 def pytest_configure(config):
@@ -67,12 +68,23 @@ def _module_rank(item: pytest.Item) -> int:
     return LONGEST_FIRST.index(path) if path in LONGEST_FIRST else len(LONGEST_FIRST)
 
 
-@pytest.hookimpl(tryfirst=True)  # before -m deselects: it sees the `graph` marker
+def xdist_group(path: str) -> str:
+    """The pytest-xdist group of a test module: ``tiny-graph`` for :data:`TINY_GRAPH`,
+    else the module itself (``--dist loadgroup`` then keeps each module's tests, and so
+    its module-scoped fixtures, on one worker, as ``--dist loadfile`` does)."""
+    return "tiny-graph" if path in TINY_GRAPH else path
+
+
+# before -m deselects (it sees the `graph` marker) and before pytest-xdist's own hook
+# (which reads the `xdist_group` markers)
+@pytest.hookimpl(tryfirst=True)
 def pytest_collection_modifyitems(config, items):
     items.sort(key=_module_rank)  # stable: the rest keep their collection order
     for item in items:
-        if item.nodeid.split("::", 1)[0] in GRAPH:
+        path = item.nodeid.split("::", 1)[0]
+        if path in GRAPH:
             item.add_marker(pytest.mark.graph)
+        item.add_marker(pytest.mark.xdist_group(xdist_group(path)))
     if torch.cuda.is_available():
         return
     skip = pytest.mark.skip(reason="needs CUDA")

@@ -1,6 +1,6 @@
 """A temporary copy of the repository for the tests that run the DVC stages: its files
-(tracked and untracked-but-not-ignored, as they are in the working tree) and the
-environment every command there runs in."""
+(tracked and untracked-but-not-ignored, as they are in the working tree), the
+environment every command there runs in, and a params.yaml cut to a few settings."""
 
 import os
 import shutil
@@ -9,6 +9,7 @@ import sys
 from pathlib import Path
 
 import pytest
+import yaml
 
 ROOT = Path(__file__).resolve().parents[2]
 BIN = Path(sys.executable).parent
@@ -52,3 +53,38 @@ def stage_env(dst: Path) -> dict[str, str]:
     env.pop("MCMR_ARTIFACT_ROOT", None)
     env.pop("MCMR_PARAMS_TRACE", None)
     return env
+
+
+def _keep_entries(path: Path, section: str, keep: tuple[str, ...]) -> None:
+    """Drop the entries of a top-level mapping of params.yaml but ``keep``.
+
+    An entry is a line indented by two spaces (``  name: {...``) and the lines
+    indented deeper that continue it; the section ends at the next line that is not
+    indented (a comment, a blank line or another section).
+    """
+    lines = path.read_text().splitlines(keepends=True)
+    start = lines.index(f"{section}:\n") + 1
+    end = next(
+        (i for i in range(start, len(lines)) if not lines[i].startswith("  ")),
+        len(lines),
+    )
+    out, name = [], None
+    for line in lines[start:end]:
+        if not line.startswith("   "):
+            name = line.split(":")[0].strip()
+        if name in keep:
+            out.append(line)
+    found = {ln.split(":")[0].strip() for ln in out if not ln.startswith("   ")}
+    assert found == set(keep), (section, found)
+    path.write_text("".join(lines[:start] + out + lines[end:]))
+
+
+def cut_params(path: Path, keep: tuple[str, ...]) -> None:
+    """Keep only the settings and seed replicas ``keep`` in each top-level section
+    of params.yaml keyed by their names (``settings:``, ``seeds:`` and any other),
+    keeping the text of everything else."""
+    raw = yaml.safe_load(path.read_text())
+    names = set(raw["settings"]) | set(raw["seeds"])
+    for section, value in raw.items():
+        if isinstance(value, dict) and value and set(value) <= names:
+            _keep_entries(path, section, tuple(n for n in value if n in keep))

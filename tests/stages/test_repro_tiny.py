@@ -1,7 +1,8 @@
-"""The whole DVC graph on the `tiny` profile, in a temporary copy of the repository.
+"""The whole DVC graph on the `tiny` profile, in a temporary copy of the repository
+(the run of tests/stages/conftest.py, :func:`tiny_graph`).
 
 Real `dvc repro` end to end: synthetic data, mask import, preprocessing, every
-training setting, evaluation, tables and figures. Then checks that every table cell
+training setting, evaluation, tables and figures. Checks that every table cell
 has a number or a reason, that every figure exists, that a second repro is a no-op,
 that editing one setting marks only its own stages (plus the fan-in stages), that
 editing library code marks the stages that import it, and that each stage's
@@ -11,7 +12,6 @@ editing library code marks the stages that import it, and that each stage's
 import csv
 import hashlib
 import json
-import os
 import shutil
 import subprocess
 import sys
@@ -23,7 +23,6 @@ import yaml
 from pipeline.config import load_params
 from pipeline.reports import FIGURE_KINDS, figure_name
 from pipeline.settings import base_settings
-from tests.stages._workspace import copy_repository, require_git_and_dvc, stage_env
 from tools.dvc_graph import (
     compare_params,
     expand_stages,
@@ -50,59 +49,18 @@ def _run(cmd, cwd, env, timeout=900):
     return out.stdout
 
 
-def _trace_dir(dst: Path) -> Path:
-    return dst.parent / "params_trace"  # outside the copy: not a workspace file
+@pytest.fixture(scope="module")
+def repo(tiny_graph):
+    """(root, env) of the tiny graph's copy once both pipelines ran
+    (tests/stages/conftest.py)."""
+    tiny_graph.require_complete()
+    return tiny_graph.root, tiny_graph.env
 
 
 @pytest.fixture(scope="module")
-def repo(tmp_path_factory):
-    require_git_and_dvc()
-    dst = tmp_path_factory.mktemp("repro") / "repo"
-    copy_repository(dst)
-    env = stage_env(dst)
-    env["MCMR_PARAMS_TRACE"] = str(_trace_dir(dst))
-    _run(["git", "init", "-q"], dst, env)
-    _run([str(BIN / "python"), "-m", "pipeline", "profile", "tiny"], dst, env)
-    _keep_seeds(dst / "params.yaml", SEEDS_KEPT)
-    _run(["git", "add", "-A"], dst, env)
-    _run(["git", "commit", "-qm", "copy"], dst, env)
-    # both pipelines through the parallel runner, as `make repro` runs them: the seed
-    # replicas' trainings start as soon as their data are there
-    _run(
-        [str(BIN / "python"), "-m", "tools.repro_parallel", "--jobs", GRAPH_JOBS]
-        + ["dvc.yaml", "seeds/dvc.yaml"],
-        dst,
-        env,
-        timeout=1800,
-    )
-    return dst, env
-
-
-# Stages side by side in the whole-graph run: the 2 cores of CI (the other test worker
-# shares them; every stage computes on one thread, train.cpu_threads).
-GRAPH_JOBS = os.environ.get("MCMR_TEST_GRAPH_JOBS", "2")
-
-
-# The seeds pipeline on two replicas (CI time): one seed more of the 2-class pair.
-SEEDS_KEPT = ("aerocar_n1-s1", "aerocar_n2-s1")
-
-
-def _keep_seeds(path: Path, keep: tuple[str, ...]) -> None:
-    """Drop the other ``seeds:`` entries of params.yaml and their descriptions (one
-    line each), keeping the text of everything else."""
-    lines = path.read_text().splitlines(keepends=True)
-    start, end = lines.index("seeds:\n"), lines.index("descriptions:\n")
-    seeds = {ln.split(":")[0].strip() for ln in lines[start + 1 : end] if ln.strip()}
-    dropped = seeds - set(keep) - {""}
-    assert set(keep) <= seeds, keep
-    kept = [
-        ln
-        for i, ln in enumerate(lines)
-        if not (
-            (start < i) and ln.startswith("  ") and ln.split(":")[0].strip() in dropped
-        )
-    ]
-    path.write_text("".join(kept))
+def trace(tiny_graph) -> Path:
+    """The keys of params.yaml each stage of the run read (``MCMR_PARAMS_TRACE``)."""
+    return tiny_graph.trace
 
 
 def test_every_table_has_a_number_or_reason(repo):
@@ -356,9 +314,9 @@ def params_problems(root: Path, trace: Path) -> list[str]:
     return problems
 
 
-def test_params_lists_are_the_keys_each_stage_reads(repo):
+def test_params_lists_are_the_keys_each_stage_reads(repo, trace):
     dst, _ = repo
-    problems = params_problems(dst, _trace_dir(dst))
+    problems = params_problems(dst, trace)
     assert not problems, "\n".join(problems)
 
 
@@ -411,7 +369,7 @@ def test_remote_round_trip_reproduces_nothing(repo, tmp_path):
     ],
 )
 def test_the_params_check_fails_on_one_missing_or_unread_key(
-    repo, tmp_path, old, new, expect
+    repo, trace, tmp_path, old, new, expect
 ):
     dst, _ = repo
     copy = tmp_path / "copy"
@@ -423,7 +381,7 @@ def test_the_params_check_fails_on_one_missing_or_unread_key(
     text = (copy / "dvc.yaml").read_text()
     assert text.count(old) == 1, old
     (copy / "dvc.yaml").write_text(text.replace(old, new))
-    problems = params_problems(copy, _trace_dir(dst))
+    problems = params_problems(copy, trace)
     assert any(expect in p for p in problems), problems
 
 

@@ -3,9 +3,9 @@ jobs in worktrees of their own on one DVC cache, side by side, then the collecto
 restores every training from DVC's run cache, trains nothing, and runs the rest.
 
 The workspace is a temporary git copy of the repository's files at the `tiny` preset,
-cut as tests/stages/test_stage_scripts.py cuts it (``settings:`` to ``auto4_n4``, the
-perf stage's setting, its ``auto4_n4_scratch`` alias twin and ``cub_n1``; ``seeds:`` to
-one replica, which the root dvc.yaml does not use). submitit's LocalExecutor stands in
+its params.yaml cut (:data:`SETTINGS_KEPT`: ``auto4_n4``, the perf stage's setting,
+its ``auto4_n4_scratch`` alias twin and ``cub_n1``, one setting a dataset; ``seeds:``
+to one replica, which the root dvc.yaml does not use). submitit's LocalExecutor stands in
 for SLURM (each job a process of its own), two jobs at a time: the trainings of
 ``auto4_n4`` and ``cub_n1`` side by side, then the alias twin's (a train stage too, so
 the collector needs its run). The collector runs through the parallel runner, two stages
@@ -28,8 +28,12 @@ from pathlib import Path
 import pytest
 import yaml
 
-from tests.stages._workspace import copy_repository, require_git_and_dvc, stage_env
-from tests.stages.test_stage_scripts import SEEDS_KEPT, SETTINGS_KEPT, _cut
+from tests.stages._workspace import (
+    copy_repository,
+    cut_params,
+    require_git_and_dvc,
+    stage_env,
+)
 from tools.slurm import parse_dvc_output
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -37,6 +41,8 @@ BIN = Path(sys.executable).parent
 
 pytestmark = pytest.mark.slow
 
+SETTINGS_KEPT = ("auto4_n4", "auto4_n4_scratch", "cub_n1")
+SEEDS_KEPT = ("auto4_n4-s1",)
 TRAINED = ("train@auto4_n4", "train@cub_n1")  # the two jobs side by side
 ALIAS = "train@auto4_n4_scratch"  # the third, when a slot is free
 TRAINS = {*TRAINED, ALIAS}
@@ -68,7 +74,7 @@ def _copy(dst: Path, env: dict[str, str]) -> None:
     copy_repository(dst)
     _run(["git", "init", "-q"], dst, env)
     _run([str(BIN / "python"), "-m", "pipeline", "profile", "tiny"], dst, env)
-    _cut(dst / "params.yaml", SETTINGS_KEPT + SEEDS_KEPT)
+    cut_params(dst / "params.yaml", SETTINGS_KEPT + SEEDS_KEPT)
     _run(["git", "add", "-A"], dst, env)
     _run(["git", "commit", "-qm", "copy"], dst, env)
 

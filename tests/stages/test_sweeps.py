@@ -1,9 +1,11 @@
-"""A sweep as DVC experiments on the `tiny` profile, in a temporary copy of the repository.
+"""A sweep as DVC experiments, queued on top of the `tiny` graph's run
+(tests/stages/conftest.py, :func:`tiny_graph`).
 
-`dvc exp run --queue -S key=a,b` queues one experiment per value and `dvc queue start
--j 2` runs them two at a time; `dvc exp show` then lists each with its metrics, and
-MLflow holds one run per experiment and setting, tagged with the experiment's name. Two
-settings keep it short: the queue reruns only what the swept key reaches.
+`dvc exp run --queue -S key=a,b <targets>` queues one experiment per value, and `dvc
+queue start -j 2` runs them two at a time; `dvc exp show` then lists each with its
+metrics, and MLflow holds one run per experiment and setting, tagged with the
+experiment's name. The targets are two settings' evaluations, one a dataset (the swept
+key reaches every training; the targets keep the queue to two).
 """
 
 import json
@@ -14,14 +16,9 @@ from pathlib import Path
 
 import mlflow
 import pytest
-import yaml
-
-from pipeline.config import apply_preset, load_presets
-from tests.stages._workspace import copy_repository, require_git_and_dvc, stage_env
 
 ROOT = Path(__file__).resolve().parents[2]
 BIN = Path(sys.executable).parent
-# one per dataset; auto4_n4 is the one the perf stage measures (PERF_SETTING)
 SETTINGS = ("auto4_n4", "cub_n1")
 SWEEP = ("train.meanshape_lr_scale", (5.0, 20.0))
 
@@ -39,33 +36,18 @@ def _run(cmd, cwd, env, timeout=900):
 
 
 @pytest.fixture(scope="module")
-def swept(tmp_path_factory):
-    require_git_and_dvc()
-    dst = tmp_path_factory.mktemp("sweep") / "repo"
-    copy_repository(dst, skip=("reports/",))
-    presets = load_presets(dst / "profiles.yaml")
-    raw = yaml.safe_load(
-        apply_preset((dst / "params.yaml").read_text(), presets, "tiny")
-    )
-    raw["settings"] = {k: raw["settings"][k] for k in SETTINGS}
-    # the seed replicas of the dropped settings go too (not run: another pipeline)
-    raw["seeds"] = {
-        k: v for k, v in raw["seeds"].items() if v["replica_of"] in SETTINGS
-    }
-    runs = {*raw["settings"], *raw["seeds"]}
-    raw["descriptions"] = {k: v for k, v in raw["descriptions"].items() if k in runs}
-    (dst / "params.yaml").write_text(yaml.safe_dump(raw, sort_keys=False))
-    env = stage_env(dst)
+def swept(tiny_graph):
+    """The tiny copy, its results committed as the baseline, after the queue ran."""
+    tiny_graph.require_complete()
+    dst, env = tiny_graph.root, tiny_graph.env
     dvc = str(BIN / "dvc")
-    _run(["git", "init", "-q"], dst, env)
     _run(["git", "add", "-A"], dst, env)
-    _run(["git", "commit", "-qm", "copy"], dst, env)
-    _run([dvc, "repro"], dst, env, timeout=1500)
-    _run(["git", "add", "-A"], dst, env)
-    _run(["git", "commit", "-qm", "baseline"], dst, env)
+    _run(["git", "commit", "--allow-empty", "-qm", "baseline"], dst, env)
     key, values = SWEEP
+    targets = [f"evaluate@{s}" for s in SETTINGS]
     _run(
-        [dvc, "exp", "run", "--queue", "-S", f"{key}={','.join(map(str, values))}"],
+        [dvc, "exp", "run", "--queue", "-S", f"{key}={','.join(map(str, values))}"]
+        + targets,
         dst,
         env,
     )
