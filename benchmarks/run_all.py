@@ -289,6 +289,8 @@ BENCHES = (
 LEFT_OUT = {
     "selection.py": "a study, not a speed figure: it retrains a setting and reports "
     "its shape-selection accuracy (run it alone, after `make repro`)",
+    "noop_repro.py": "it times DVC on a workspace where the graph has run: run it "
+    "there, after `make repro` (docs/performance.md)",
 }
 
 
