@@ -242,15 +242,16 @@ def test_two_ranks_killed_after_an_epoch_resume_to_the_same_curve(
     finally:
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)
-    (checkpoint,) = scratch.glob("*/checkpoint.pt")
-    done = load_checkpoint(checkpoint)["epoch"]
-    assert 1 <= done < TINY_EXTRA["train.epochs"], "the run ended before the kill"
-    assert not (repo / "models" / SETTING).exists()  # no half-written output
     assert len(workers) == 2
     deadline = time.monotonic() + 30
     while any(_alive(w) for w in workers):  # they notice the launcher is gone
         assert time.monotonic() < deadline, "workers outlived torchrun"
         time.sleep(0.2)
+    # read once they are gone: until they notice, rank 0 may save another epoch
+    (checkpoint,) = scratch.glob("*/checkpoint.pt")
+    done = load_checkpoint(checkpoint)["epoch"]
+    assert 1 <= done < TINY_EXTRA["train.epochs"], "the run ended before the kill"
+    assert not (repo / "models" / SETTING).exists()  # no half-written output
     _train(repo)
     assert not scratch.exists()  # the output is complete: nothing left to resume
     _assert_same_curve(_curve(one_process), _curve(repo))
