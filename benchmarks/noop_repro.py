@@ -94,7 +94,7 @@ def main() -> None:
     args = ap.parse_args()
     repo, dvc = args.repo.resolve(), _dvc()
     status = subprocess.run(
-        [dvc, "status", "--json"], cwd=repo, capture_output=True, text=True
+        [dvc, "status", "--json", "dvc.yaml"], cwd=repo, capture_output=True, text=True
     )
     if status.returncode != 0 or json.loads(status.stdout or "{}"):
         raise SystemExit(
