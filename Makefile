@@ -68,20 +68,20 @@ pull: $(STAMP)
 	$(BIN)/dvc pull
 
 # Torch runs on 1 thread per test process; TEST_WORKERS processes (pytest-xdist) use the
-# cores. --dist loadgroup keeps a group's tests in one worker (tests/conftest.py: a
-# module each, and one for the three modules that share the tiny whole-graph run), so a
-# module- or session-scoped fixture is built once; --no-loadscope-reorder keeps the
-# order of tests/conftest.py (the longest first). TEST_WORKERS=0 runs in this process.
+# cores. --dist loadfile keeps a file's tests in one worker (and the three modules that
+# share the tiny whole-graph run together: tests/conftest.py), so a module- or
+# session-scoped fixture is built once; --no-loadscope-reorder keeps the order of
+# tests/conftest.py (the longest first). TEST_WORKERS=0 runs in this process.
 # --durations lists the 25 slowest tests (setup included) at the end: where CI time goes.
 TEST_WORKERS ?= 2
 test: lint viewer
-	OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 $(BIN)/python -m pytest -n $(TEST_WORKERS) --dist loadgroup --no-loadscope-reorder --durations=25 $(PYTEST_ARGS)
+	OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 $(BIN)/python -m pytest -n $(TEST_WORKERS) --dist loadfile --no-loadscope-reorder --durations=25 $(PYTEST_ARGS)
 
 # The unit tests alone, in under 3 minutes on 2 workers: `make test` without ruff, the
 # modules that run the whole DVC graph (marker `graph`, set in tests/conftest.py) and the
 # other end-to-end checks (marker `slow`).
 test-fast: $(STAMP)
-	OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 $(BIN)/python -m pytest -n $(TEST_WORKERS) --dist loadgroup -m "not graph and not slow" $(PYTEST_ARGS)
+	OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 $(BIN)/python -m pytest -n $(TEST_WORKERS) --dist loadfile -m "not graph and not slow" $(PYTEST_ARGS)
 
 # The benchmarks as one table, docs/benchmarks.md (benchmarks/run_all.py), on
 # BENCH_THREADS torch threads each; BENCH_ARGS=--quick takes the smallest sizes. Not

@@ -14,6 +14,7 @@ os.environ.setdefault("MKL_NUM_THREADS", "1")
 
 import pytest  # noqa: E402
 import torch  # noqa: E402
+from xdist.scheduler import LoadFileScheduling  # noqa: E402
 
 torch.set_num_threads(1)
 
@@ -29,7 +30,8 @@ def repo_params() -> Params:
 
 
 # The modules that look at the one run of the `tiny` graph (tests/stages/conftest.py,
-# `tiny_graph`): one pytest-xdist group, so that one worker runs them and builds it once.
+# `tiny_graph`): one unit for pytest-xdist (pytest_xdist_make_scheduler below), so that
+# one worker runs them and builds it once.
 # In this order: each stage as itself, the graph as a whole, then the sweep, which
 # commits the copy's results and queues experiments on top of them.
 TINY_GRAPH = (
@@ -40,7 +42,7 @@ TINY_GRAPH = (
 
 # The longest groups first (setup included; measured in CI's --durations): the tiny
 # graph, then the modules that build workspaces of their own. Collected before the
-# rest, and `make test` keeps that order (--dist loadgroup --no-loadscope-reorder), so
+# rest, and `make test` keeps that order (--dist loadfile --no-loadscope-reorder), so
 # the first worker starts the tiny graph at once and the other worker takes the next
 # modules meanwhile, instead of pytest-xdist's default order (by test count).
 LONGEST_FIRST = (
@@ -68,23 +70,37 @@ def _module_rank(item: pytest.Item) -> int:
     return LONGEST_FIRST.index(path) if path in LONGEST_FIRST else len(LONGEST_FIRST)
 
 
-def xdist_group(path: str) -> str:
-    """The pytest-xdist group of a test module: ``tiny-graph`` for :data:`TINY_GRAPH`,
-    else the module itself (``--dist loadgroup`` then keeps each module's tests, and so
-    its module-scoped fixtures, on one worker, as ``--dist loadfile`` does)."""
+def module_group(nodeid: str) -> str:
+    """What pytest-xdist keeps on one worker: the module of a test, but the
+    :data:`TINY_GRAPH` modules, which are one group (``tiny-graph``)."""
+    path = nodeid.split("::", 1)[0]
     return "tiny-graph" if path in TINY_GRAPH else path
 
 
-# before -m deselects (it sees the `graph` marker) and before pytest-xdist's own hook
-# (which reads the `xdist_group` markers)
-@pytest.hookimpl(tryfirst=True)
+class TinyGraphScheduling(LoadFileScheduling):
+    """pytest-xdist's ``--dist loadfile``, with the :data:`TINY_GRAPH` modules as one
+    unit (:func:`module_group`), so that the worker that builds the tiny graph runs every
+    module that looks at it."""
+
+    def _split_scope(self, nodeid: str) -> str:
+        return module_group(nodeid)
+
+
+def pytest_xdist_make_scheduler(config, log):
+    """:class:`TinyGraphScheduling` under ``--dist loadfile``; other ``--dist`` modes
+    keep pytest-xdist's scheduler. (Its ``--dist loadgroup`` cannot group modules under
+    pytest 9: it renames ``item._nodeid``, an attribute pytest 9 no longer reads.)"""
+    if config.getvalue("dist") != "loadfile":
+        return None
+    return TinyGraphScheduling(config, log)
+
+
+@pytest.hookimpl(tryfirst=True)  # before -m deselects: it sees the `graph` marker
 def pytest_collection_modifyitems(config, items):
     items.sort(key=_module_rank)  # stable: the rest keep their collection order
     for item in items:
-        path = item.nodeid.split("::", 1)[0]
-        if path in GRAPH:
+        if item.nodeid.split("::", 1)[0] in GRAPH:
             item.add_marker(pytest.mark.graph)
-        item.add_marker(pytest.mark.xdist_group(xdist_group(path)))
     if torch.cuda.is_available():
         return
     skip = pytest.mark.skip(reason="needs CUDA")

@@ -92,10 +92,27 @@ def keep_seeds(path: Path, keep: tuple[str, ...]) -> None:
     path.write_text("".join(kept))
 
 
+def _built_once(tmp_path_factory) -> None:
+    """Fail unless this is the session's first build of the graph: each pytest-xdist
+    worker has a session of its own, and the tiny graph costs minutes (the test
+    scheduler of tests/conftest.py keeps its modules on one worker)."""
+    base = tmp_path_factory.getbasetemp()
+    shared = base.parent if os.environ.get("PYTEST_XDIST_WORKER") else base
+    try:
+        fd = os.open(shared / "tiny-graph.built", os.O_CREAT | os.O_EXCL | os.O_WRONLY)
+    except FileExistsError:
+        pytest.fail(
+            "the tiny graph is built a second time: the modules of tests/conftest.py's "
+            "TINY_GRAPH must run on one worker (make test's --dist loadfile)"
+        )
+    os.close(fd)
+
+
 @pytest.fixture(scope="session")
 def tiny_graph(tmp_path_factory) -> TinyGraph:
     """Both pipelines of the `tiny` copy, run once (see the module docstring)."""
     require_git_and_dvc()
+    _built_once(tmp_path_factory)
     base = tmp_path_factory.mktemp("tiny")
     dst, trace, summary = base / "repo", base / "params_trace", base / "runner.json"
     copy_repository(dst)
