@@ -11,8 +11,9 @@ repro-seeds` run them: each stage alone, as ``dvc repro --single-item <stage>``,
   MLflow, the run cache, a DVC remote);
 - test_sweeps.py: DVC experiments queued on top of it.
 
-tests/conftest.py puts the three in one pytest-xdist group (``tiny-graph``), so that one
-worker runs them all and builds the graph once.
+Under `make test` (pytest-xdist, ``--dist loadfile``) tests/conftest.py schedules the
+three as one unit (``tiny-graph``), so that one worker runs them all and builds the graph
+once.
 """
 
 import dataclasses
