@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import platform
 import pstats
 import shutil
 import statistics
@@ -29,6 +28,8 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+
+from pipeline.perf import cpu_model
 
 # the profiled parts: (label, the functions whose cumulative time it is)
 PARTS = (
@@ -57,16 +58,6 @@ def _timed(cmd: list[str], repo: Path) -> float:
             f"error: {' '.join(cmd)} ran a stage: not a no-op\n{out.stdout}"
         )
     return took
-
-
-def _cpu() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
 
 
 def _profile(repo: Path) -> dict[str, float]:
@@ -106,7 +97,7 @@ def main() -> None:
         for _ in range(args.repeats)
     ]
     m_noop, m_one = statistics.median(noop), statistics.median(one)
-    print(f"cpu: {_cpu()}; threads: 1 (DVC's status pass)")
+    print(f"cpu: {cpu_model()}; threads: 1 (DVC's status pass)")
     print(
         f"no-op dvc repro: {', '.join(f'{t:.2f}' for t in noop)} s (median {m_noop:.2f})"
     )
