@@ -111,6 +111,7 @@ stages:
         - pipeline/data/manifest.py
         - pipeline/data/preprocess.py
         - pipeline/data/schema.py
+        - pipeline/data/shapes.py
         - pipeline/geometry
         - pipeline/settings.py
         - data/source/${item.dataset}
@@ -178,6 +179,7 @@ stages:
         - pipeline/data/loader.py
         - pipeline/data/manifest.py
         - pipeline/data/schema.py
+        - pipeline/data/shapes.py
         - pipeline/evaluate.py
         - pipeline/geometry
         - pipeline/metrics
@@ -187,7 +189,6 @@ stages:
         - pipeline/settings.py
         - models/${key}
         - data/preprocessed/${item.dataset}-${item.masks}
-        - data/source/${item.dataset}
       params:
         - settings.${key}.dataset
         - settings.${key}.classes

@@ -13,7 +13,6 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -22,7 +21,7 @@ from torch.utils.data import DataLoader
 
 from pipeline.config import EvalParams
 from pipeline.data.errors import read_json
-from pipeline.data.manifest import collection_source
+from pipeline.data.shapes import load_shapes
 from pipeline.geometry import project
 from pipeline.metrics import (
     classification_accuracy,
@@ -47,31 +46,6 @@ class EvalResult:
 
     metrics: dict[str, Any]
     figures: dict[str, np.ndarray]
-
-
-def load_shapes(
-    collection_dir: Path, shape_ids
-) -> dict[str, tuple[torch.Tensor, torch.Tensor]]:
-    """Ground-truth meshes of a source collection (``shapes/<id>.npz``).
-
-    Args:
-        collection_dir: the source collection.
-        shape_ids: ids to load (empty strings are skipped).
-
-    Returns:
-        id -> (verts (V, 3) float32, faces (F, 3) long).
-    """
-    out = {}
-    for sid in sorted({s for s in shape_ids if isinstance(s, str) and s}):
-        path = Path(collection_dir) / "shapes" / f"{sid}.npz"
-        if not path.is_file():
-            raise FileNotFoundError(f"{path}: ground-truth shape {sid!r} missing")
-        with np.load(path) as z:
-            out[sid] = (
-                torch.from_numpy(z["verts"]).float(),
-                torch.from_numpy(z["faces"]).long(),
-            )
-    return out
 
 
 def forced_meanshape_ious(
@@ -262,7 +236,7 @@ def _iou3d(verts, faces, shape_ids, shapes, params: EvalParams) -> _Iou3d | None
         verts: (M, V, 3) float, predicted canonical shapes.
         faces: (F, 3) long.
         shape_ids: (M,) the ground-truth shape id of each image (or not a string).
-        shapes: id -> (verts, faces), from :func:`load_shapes`.
+        shapes: id -> (verts, faces), from :func:`pipeline.data.shapes.load_shapes`.
         params: ``params.eval`` (grid resolution, global alignment).
     """
     has = np.array([isinstance(x, str) and x in shapes for x in shape_ids])
@@ -415,7 +389,6 @@ def _fid_metrics(col: _Collected, params: EvalParams, device) -> dict[str, Any]:
 def evaluate(
     model: MCMR,
     test_ds,
-    collection_dir: Path,
     classes: list[str],
     params: EvalParams,
     device: str | torch.device = "cpu",
@@ -426,8 +399,9 @@ def evaluate(
 
     Args:
         model: the trained :class:`MCMR`.
-        test_ds: ``CropDataset`` of the test split (no augmentation).
-        collection_dir: the source collection (ground-truth shapes).
+        test_ds: ``CropDataset`` of the test split (no augmentation); its folder's
+            ``shapes.npz`` and ``meta.json`` give the ground-truth meshes and the
+            collection's source (synthetic or real).
         classes: category names in the order of ``test_ds.classes``.
         params: ``params.eval``.
         device: where to run.
@@ -441,15 +415,15 @@ def evaluate(
     model = model.to(device).eval()
     raster = SoftRasterizer.for_image_size(test_ds.image_size)
     shape_ids = test_ds.manifest["shape_id"]
-    shapes = load_shapes(collection_dir, shape_ids.iloc[test_ds.rows].tolist())
+    shapes = load_shapes(test_ds.dir, shape_ids.iloc[test_ds.rows].tolist())
     loader = DataLoader(test_ds, batch_size=batch_size, shuffle=False)
     col = _collect(
         model, progress(loader) if progress else loader, raster, params, device
     )
 
     m = _image_metrics(col, params, model)
-    meta = read_json(Path(collection_dir) / "meta.json")
-    m["data_source"] = collection_source(meta)  # "synthetic" | "real", per setting
+    meta = read_json(test_ds.dir / "meta.json")
+    m["data_source"] = meta["collection_source"]  # "synthetic" | "real", per setting
     faces = model.faces.cpu()
     iou3d = _iou3d(col.verts, faces, shape_ids.to_numpy()[col.rows], shapes, params)
     m.update(_iou3d_coverage(iou3d, params))

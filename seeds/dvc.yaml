@@ -70,6 +70,7 @@ stages:
         - pipeline/data/loader.py
         - pipeline/data/manifest.py
         - pipeline/data/schema.py
+        - pipeline/data/shapes.py
         - pipeline/evaluate.py
         - pipeline/geometry
         - pipeline/metrics
@@ -79,7 +80,6 @@ stages:
         - pipeline/settings.py
         - seeds/models/${key}
         - data/preprocessed/${item.dataset}-${item.masks}
-        - data/source/${item.dataset}
       params:
         - seeds.${key}.dataset
         - seeds.${key}.classes

@@ -61,7 +61,6 @@ def main(name: str) -> None:
     result = evaluate(
         model,
         test_ds,
-        DATA / "source" / setting.dataset,
         list(setting.classes),
         params.eval,
         device=device,
@@ -88,7 +87,7 @@ def main(name: str) -> None:
         mlflow.log_metrics({f"test.{k}": v for k, v in flat_numbers(m).items()})
         mlflow.log_metric("eval_seconds", seconds)
         mlflow.log_artifact(str(metrics_path), artifact_path="evaluation")
-        log_input_data(mlflow, DATA / "source" / setting.dataset, "eval")
+        log_input_data(mlflow, folder, "eval")
     print(
         f"evaluate@{name}: 3D IoU {m.get('iou3d_surface')}, mask IoU {m['mask_iou_pred_cam']:.3f} "
         f"({seconds:.1f} s)"

@@ -47,7 +47,7 @@ def test_evaluate_reports_every_metric(test_split):
     params = dataclasses.replace(
         repo_params().eval, latency_repeats=1, qualitative_count=2
     )
-    res = evaluate(model, ds, test_split / "src", classes, params)
+    res = evaluate(model, ds, classes, params)
     m = res.metrics
     for key in (
         "mask_iou_pred_cam",
@@ -76,7 +76,7 @@ def test_figures_are_pngs(test_split, tmp_path):
     ds = CropDataset(test_split / "pre", "test", classes)
     model = MCMR(num_meanshapes=2, image_size=64, texture_nf=4, deform_hidden=32)
     params = dataclasses.replace(repo_params().eval, qualitative_count=2)
-    figs = evaluate(model, ds, test_split / "src", classes, params).figures
+    figs = evaluate(model, ds, classes, params).figures
     for fn, name in ((meanshape_figure, "m.png"), (weights_figure, "w.png")):
         fn(figs, tmp_path / name, "test")
     qualitative_figure(figs, tmp_path / "q.png")
@@ -92,7 +92,7 @@ def test_evaluate_reports_the_best_mask_fit(test_split):
     ds = CropDataset(test_split / "pre", "test", classes)
     model = MCMR(num_meanshapes=2, image_size=64, texture_nf=4, deform_hidden=32)
     params = dataclasses.replace(repo_params().eval, qualitative_count=1)
-    m = evaluate(model, ds, test_split / "src", classes, params).metrics
+    m = evaluate(model, ds, classes, params).metrics
     assert (
         0.5 <= m["cls_acc_mask_fit"] <= 1.0
     )  # majority mapping: at least the larger class
@@ -109,7 +109,7 @@ def test_evaluate_reports_the_best_mask_fit(test_split):
             model.selector.net[-1].bias.copy_(
                 torch.tensor([60.0, 0.0] if i == 0 else [0.0, 60.0])
             )
-        picks.append(evaluate(model, ds, test_split / "src", classes, params).metrics)
+        picks.append(evaluate(model, ds, classes, params).metrics)
     assert picks[0]["cls_acc_mask_fit"] == picks[1]["cls_acc_mask_fit"]
     assert picks[0]["selection_is_best_fit"] + picks[1][
         "selection_is_best_fit"
@@ -133,7 +133,7 @@ def test_evaluate_counts_predictions_crossing_the_voxel_margin(test_split):
     for radius in (0.3, 0.49):
         with torch.no_grad():
             model.meanshapes.copy_(radius * model.sphere_verts.expand(2, -1, -1))
-        found[radius] = evaluate(model, ds, test_split / "src", classes, params).metrics
+        found[radius] = evaluate(model, ds, classes, params).metrics
     inside, across = found[0.3], found[0.49]
     assert inside["iou3d_margin_crossings"] == 0
     assert inside["iou3d_margin_fraction"] == 0.0

@@ -18,8 +18,10 @@ For every object of a split (official ``utils/image.py``, section 1.4):
 
 Each split is written once as ``images.npy`` uint8 (M, 3, R, R), ``masks.npy`` uint8
 (M, 1, R, R) in {0, 1}, ``manifest.parquet`` (source columns, the bbox actually used,
-``crop_*``, ``mask_source`` and the crop camera ``s, tx, ty, qw..qz``) and
-``meta.json``. Every split is built in a temporary folder; all are swapped in with
+``crop_*``, ``mask_source`` and the crop camera ``s, tx, ty, qw..qz``), ``shapes.npz``
+(the ground-truth meshes its objects name, :mod:`pipeline.data.shapes`) and
+``meta.json`` (with the collection's ``collection_source``, ``synthetic`` or ``real``).
+Every split is built in a temporary folder; all are swapped in with
 ``os.replace`` only after the last one succeeded, so a killed run leaves the previous
 output intact.
 """
@@ -49,12 +51,14 @@ from pipeline.data.images import open_image, read_mask
 from pipeline.data.manifest import (
     check_bbox,
     check_camera,
+    collection_source,
     manifest_frame,
     read_manifest,
     resolve_image,
     write_manifest,
 )
 from pipeline.data.schema import CROP_COLUMNS, FORMAT_VERSION, SOURCE_COLUMNS, SPLITS
+from pipeline.data.shapes import SHAPES_FILE, pack_shapes
 from pipeline.geometry.camera import crop_camera
 
 logger = logging.getLogger(__name__)
@@ -148,6 +152,7 @@ class _Job:
     pad_factor: float  # train / val; test uses 0
     drops: dict[str, str]  # id -> drop reason, from the masks' meta.json
     source: str  # the mask_source recorded in the manifest and meta
+    collection_source: str  # "synthetic" | "real", from the collection's meta.json
     num_workers: int
     progress: bool
 
@@ -327,6 +332,7 @@ def _write_split(
     packed = _pack_split(folder, split, rows, duplicate, job, bad)
     out = _crop_manifest(packed, job.source)
     write_manifest(folder / "manifest.parquet", out)
+    n_shapes = pack_shapes(job.collection_dir, out["shape_id"], folder / SHAPES_FILE)
     n, k = len(rows), len(packed.rows)
     meta = {
         "format_version": FORMAT_VERSION,
@@ -335,6 +341,7 @@ def _write_split(
         "pad_factor": 0.0 if split == "test" else job.pad_factor,
         "mask_source": job.source,
         "collection": str(job.collection_dir),
+        "collection_source": job.collection_source,
         "masks_dir": str(job.masks_dir),
         "total": k,
         "counts": {
@@ -343,6 +350,7 @@ def _write_split(
         },
         "dropped": dict(sorted(packed.dropped.items())),
         "bbox_replaced": packed.replaced,
+        "shapes": n_shapes,
         "empty_in_collection": empty_in_collection,
         **bad.summary(),
     }
@@ -402,6 +410,13 @@ def preprocess(
             masks_dir, None, None, "mask folder does not exist", reason="missing_file"
         )
     drops, meta_source = _mask_drops(masks_dir)
+    col_meta = collection_dir / "meta.json"
+    try:
+        col_source = collection_source(read_json(col_meta))
+    except DataError:
+        raise
+    except ValueError as e:
+        raise DataError(col_meta, None, "made_by / importer", str(e)) from None
     splits = _check_splits(splits, man_path)
     missing = _empty_splits(df, splits, man_path)
     bad = {sp: BadRecords(on_bad_record, f"preprocess {sp}") for sp in splits}
@@ -414,6 +429,7 @@ def preprocess(
         pad_factor=pad_factor,
         drops=drops,
         source=mask_source or meta_source or masks_dir.name,
+        collection_source=col_source,
         num_workers=num_workers,
         progress=progress,
     )

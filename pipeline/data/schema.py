@@ -27,7 +27,10 @@
   normalised coordinates ``s, tx, ty, qw, qx, qy, qz`` (the ARCHITECTURE camera).
 - ``images.npy`` uint8 (M, 3, R, R) and ``masks.npy`` uint8 (M, 1, R, R) in {0, 1},
   memory-mappable (``np.load(mmap_mode="r")``).
-- ``meta.json``: ``format_version``, ``image_size``, counts, skipped records by reason.
+- ``shapes.npz``: the ground-truth meshes the split's objects name, packed
+  (:mod:`pipeline.data.shapes`; none for a collection without 3D ground truth).
+- ``meta.json``: ``format_version``, ``image_size``, counts, skipped records by reason,
+  ``collection_source`` (``synthetic`` or ``real``) and the number of ``shapes``.
 """
 
 FORMAT_VERSION = 1

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pandas as pd
 import pytest
@@ -16,7 +18,7 @@ from pipeline.data.loader import (
     jitter_crop,
     load_manifest,
 )
-from pipeline.data.manifest import manifest_frame
+from pipeline.data.manifest import collection_meta, manifest_frame
 from pipeline.data.preprocess import preprocess
 from pipeline.geometry import quaternion_to_matrix
 
@@ -95,7 +97,9 @@ def pre(tmp_path_factory):
                 "difficult": False,
             }
         )
-    manifest_frame(rows).to_parquet(col / "manifest.parquet", index=False)
+    df = manifest_frame(rows)
+    df.to_parquet(col / "manifest.parquet", index=False)
+    (col / "meta.json").write_text(json.dumps(collection_meta(df, importer="test")))
     preprocess(
         col,
         col / "masks" / "gt",

@@ -14,7 +14,7 @@ from PIL import Image
 from pipeline.data import preprocess as prep
 from pipeline.data.boxes import square_box
 from pipeline.data.errors import DataError
-from pipeline.data.manifest import manifest_frame
+from pipeline.data.manifest import collection_meta, manifest_frame
 from pipeline.data.preprocess import preprocess
 from pipeline.data.schema import CROP_COLUMNS, SOURCE_COLUMNS
 from pipeline.geometry import quaternion_to_matrix
@@ -37,7 +37,8 @@ def silhouette(h, w, s, t, q, ndc=False) -> np.ndarray:
 
 
 def make_collection(root, objects, image_format="png"):
-    """A source collection in schema.py's format; objects: dicts with s, t, q, split."""
+    """A source collection in schema.py's format; objects: dicts with s, t, q, split
+    (and optionally w, h, id, category, subcategory, shape_id)."""
     (root / "images").mkdir(parents=True)
     (root / "masks" / "gt").mkdir(parents=True)
     rng = np.random.default_rng(0)
@@ -73,13 +74,15 @@ def make_collection(root, objects, image_format="png"):
                 "cam_qx": o["q"][1],
                 "cam_qy": o["q"][2],
                 "cam_qz": o["q"][3],
-                "shape_id": "",
+                "shape_id": o.get("shape_id", ""),
                 "truncated": False,
                 "occluded": False,
                 "difficult": False,
             }
         )
-    manifest_frame(rows).to_parquet(root / "manifest.parquet", index=False)
+    df = manifest_frame(rows)
+    df.to_parquet(root / "manifest.parquet", index=False)
+    (root / "meta.json").write_text(json.dumps(collection_meta(df, importer="test")))
     return root
 
 
