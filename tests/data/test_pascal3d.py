@@ -170,7 +170,8 @@ def test_shapes_in_canonical_frame_voxelise_as_the_protocol(k, p3d, tmp_path):
     v, f = cad.vertices, cad.faces.astype(np.int64)
     np.testing.assert_allclose(z["verts"], v @ CAD_TO_CANONICAL.T, rtol=1e-6)
     np.testing.assert_array_equal(z["faces"], f - 1)
-    # what evaluation computes: the stored mesh (as evaluate.load_shapes reads it)
+    # what evaluation computes: the stored mesh (packed by preprocessing as it is,
+    # pipeline/data/shapes.py)
     # voxelised in our frame by metrics/voxel.py
     occ = voxelize_surface_fill(
         torch.from_numpy(z["verts"]).float(), torch.from_numpy(z["faces"]).long()
