@@ -94,11 +94,7 @@ def cut_deps(spec: dict, names: list[str]) -> tuple[dict, list[str]]:
                 dep = f"{dep}/meta.json"
             deps.append(dep)
         body["deps"] = deps
-        if "do" in definition:
-            definition["do"] = body
-        else:
-            definition = body
-        out["stages"][name] = definition
+        out["stages"][name] = {**definition, "do": body} if "do" in definition else body
     if not cuts:
         raise SystemExit(
             f"error: --cut {','.join(names)}: no dependency under {CUT_FOLDERS}"
