@@ -1,5 +1,5 @@
 # The stage graph. Every stage is a thin script in stages/ over the library in pipeline/.
-# synth -> import -> import_masks -> preprocess -> train@<setting> -> evaluate@<setting> -> tables, figures
+# import -> import_masks -> preprocess -> train@<setting> -> evaluate@<setting> -> tables, figures
 # -> report (reports/index.html)
 # deps: the stage's script and every repository module it imports, transitively (a layer
 # folder where the stage uses that layer), and nothing else; tests/test_dvc_graph.py checks
@@ -15,27 +15,6 @@ vars:
       cub-gt: {dataset: cub, masks: gt}
 
 stages:
-  synth:
-    foreach: [p3d, cub]
-    do:
-      cmd: python -m stages.synth ${item}
-      deps:
-        - stages/synth.py
-        - stages/common.py
-        - pipeline/atomic.py
-        - pipeline/config.py
-        - pipeline/data/boxes.py
-        - pipeline/data/errors.py
-        - pipeline/data/manifest.py
-        - pipeline/data/rle.py
-        - pipeline/data/schema.py
-        - pipeline/data/synth
-        - pipeline/geometry
-        - pipeline/render
-      params: [data.source, data.synth]
-      outs:
-        - data/synth/${item}
-
   import:
     foreach: [p3d, cub]
     do:
@@ -56,10 +35,12 @@ stages:
         - pipeline/data/pascal3d.py
         - pipeline/data/rle.py
         - pipeline/data/schema.py
+        - pipeline/data/synth
         - pipeline/geometry
-        - data/synth/${item}
+        - pipeline/render
       params:
         - data.source
+        - data.synth              # synthetic data only
         - data.on_bad_record      # real data only, as the three roots
         - data.real.cub_images
         - data.real.cub_annotations
@@ -264,8 +245,8 @@ stages:
       - pipeline/reports.py
       - reports/eval
       - models
-      - data/synth/p3d
-      - data/synth/cub
+      - data/source/p3d
+      - data/source/cub
     params: [settings, data.source]
     outs:
       - reports/figures:

@@ -50,7 +50,7 @@ PARTS = (
 )
 
 # the data folders that hold a file per object: what --cut replaces by their meta.json
-CUT_FOLDERS = ("data/synth/", "data/source/", "data/masks/")
+CUT_FOLDERS = ("data/source/", "data/masks/")
 BACKUP = Path(".dvc/tmp/noop_repro")  # dvc.yaml and dvc.lock during a --cut run
 
 

@@ -26,7 +26,7 @@ def main() -> None:
     with atomic_dir(FIGURES) as tmp:
         if params.data.source == "synthetic":
             contact_sheet(
-                [DATA / "synth" / "p3d", DATA / "synth" / "cub"],
+                [DATA / "source" / "p3d", DATA / "source" / "cub"],
                 tmp / "synth_samples.png",
             )
         for name in base_settings(params):  # seed replicas: in the tables only

@@ -1,23 +1,24 @@
 """Stage `import@<dataset>`: the source collection the rest of the graph reads.
 
 Usage: python -m stages.import_data p3d|cub
-Synthetic data: the generated collection is validated and linked in. Real data
-(``data.source: real``): the dataset's importer (:data:`IMPORTERS`) reads ``data.real.*``.
+Synthetic data (``data.source: synthetic``): the synthetic benchmark
+(:func:`pipeline.data.synth.generate`, sized by ``data.synth.*``) is generated straight
+into ``data/source/<dataset>``. Real data (``data.source: real``): the dataset's
+importer (:data:`IMPORTERS`) reads ``data.real.*``. Either way the folder is written
+to a temporary path and renamed into place, so a failed run leaves the old one.
 """
 
 from __future__ import annotations
 
-import os
 import sys
 from pathlib import Path
 
-from pipeline.atomic import atomic_dir
 from pipeline.config import DataParams
 from pipeline.data.cub import import_cub
 from pipeline.data.errors import DataError
-from pipeline.data.manifest import read_manifest
 from pipeline.data.pascal3d import import_pascal3d
 from pipeline.data.schema import P3D_CLASSES, SPLITS
+from pipeline.data.synth import generate
 from stages.common import DATA, params_or_exit
 
 
@@ -40,19 +41,6 @@ def _pascal3d(data: DataParams, out: Path) -> None:
 IMPORTERS = {"p3d": _pascal3d, "cub": _cub}  # one per config.DATASETS
 
 
-def _link_tree(src: Path, dst: Path) -> None:
-    for path in sorted(src.rglob("*")):
-        target = dst / path.relative_to(src)
-        if path.is_dir():
-            target.mkdir(parents=True, exist_ok=True)
-        else:
-            target.parent.mkdir(parents=True, exist_ok=True)
-            try:
-                os.link(path, target)
-            except OSError:
-                target.write_bytes(path.read_bytes())
-
-
 def main(dataset: str) -> None:
     if dataset not in IMPORTERS:
         raise SystemExit(
@@ -62,10 +50,8 @@ def main(dataset: str) -> None:
     out = DATA / "source" / dataset
     try:
         if params.data.source == "synthetic":
-            src = DATA / "synth" / dataset
-            read_manifest(src / "manifest.parquet")  # schema check, named errors
-            with atomic_dir(out) as tmp:
-                _link_tree(src, tmp)
+            meta = generate(out, dataset, params.data.synth)  # atomic_dir inside
+            print(f"import@{dataset}: {meta.get('counts', meta)}")
         else:
             IMPORTERS[dataset](params.data, out)
     except DataError as e:

@@ -169,8 +169,7 @@ def test_params_yaml_is_the_only_source_of_defaults():
 def test_dataset_names_come_from_config():
     assert {f.name for f in dataclasses.fields(config.LossParams)} >= set(DATASETS)
     dvc = yaml.safe_load((ROOT / "dvc.yaml").read_text())
-    for stage in ("synth", "import"):
-        assert tuple(dvc["stages"][stage]["foreach"]) == DATASETS, stage
+    assert tuple(dvc["stages"]["import"]["foreach"]) == DATASETS
     for key, mask_set in dvc["vars"][0]["mask_sets"].items():
         assert mask_set["dataset"] in DATASETS and mask_set["masks"] in MASK_SOURCES, (
             key

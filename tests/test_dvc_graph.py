@@ -69,7 +69,7 @@ def test_editing_how_runs_are_tracked_reruns_nothing():
 
 def test_editing_camera_py_reruns_the_importers():
     camera = _existing("pipeline/geometry/camera.py")
-    for group in ("synth", "import", "preprocess"):
+    for group in ("import", "preprocess"):
         for s in _stages(group):
             assert covered(camera, s.deps), f"{s.name}: {camera} is not in its deps"
 
@@ -77,5 +77,5 @@ def test_editing_camera_py_reruns_the_importers():
 def test_the_tables_are_a_dep_of_the_tables_stage_only_among_the_fan_ins():
     tables = _existing("pipeline/tables/fill.py")
     assert covered(tables, _stages("tables")[0].deps)
-    for group in ("synth", "import", "import_masks", "preprocess"):
+    for group in ("import", "import_masks", "preprocess"):
         assert not any(covered(tables, s.deps) for s in _stages(group)), group

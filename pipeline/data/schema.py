@@ -1,6 +1,7 @@
 """The two on-disk dataset formats. Every importer writes them; the loader reads only them.
 
-**Source collection** (output of ``synth`` and of the CUB / Pascal3D+ importers), a folder:
+**Source collection** (output of ``import``: the synthetic generator or the CUB / Pascal3D+
+importers), a folder:
 
 - ``manifest.parquet``: one row per object instance, columns ``SOURCE_COLUMNS``:
   ``id`` (str, unique), ``image`` (str, path relative to the folder, or absolute for

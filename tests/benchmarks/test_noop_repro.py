@@ -94,7 +94,7 @@ def test_cut_deps_names_the_folders_it_cuts():
                     ]
                 },
             },
-            "fig": {"deps": ["data/synth/p3d"]},
+            "fig": {"deps": ["data/source/p3d"]},
         }
     }
     cut, cuts = noop_repro.cut_deps(spec, ["ev"])
@@ -107,6 +107,6 @@ def test_cut_deps_names_the_folders_it_cuts():
     assert cut["stages"]["fig"] == spec["stages"]["fig"]
     assert cuts == ["ev: data/source/${item}"]
     assert spec["stages"]["ev"]["do"]["deps"][1] == "data/source/${item}"  # a copy
-    assert noop_repro.cut_deps(spec, ["all"])[1] == [*cuts, "fig: data/synth/p3d"]
+    assert noop_repro.cut_deps(spec, ["all"])[1] == [*cuts, "fig: data/source/p3d"]
     with pytest.raises(SystemExit, match="no stage"):
         noop_repro.cut_deps(spec, ["nope"])

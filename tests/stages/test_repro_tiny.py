@@ -210,7 +210,6 @@ def test_editing_camera_py_marks_the_importers_and_their_consumers(repo):
     changed = _edit_code(dst, env, "pipeline/geometry/camera.py")
     groups = {name.split("@")[0] for name in changed}
     assert {
-        "synth",
         "import",
         "preprocess",
         "train",
@@ -478,14 +477,14 @@ def test_a_stage_run_twice_gives_the_same_bytes(repo):
     run = json.loads((model / "mlflow_run.json").read_text())
     dvc = str(BIN / "dvc")
     for stage in (
-        "synth@cub",
+        "import@cub",
         "preprocess@cub-gt",
         f"train@{name}",
         f"evaluate@{name}",
     ):
         _run([dvc, "repro", "--force", "--single-item", stage], dst, env)
     after = _lock_outs(dst)
-    for stage in ("synth@cub", "preprocess@cub-gt", f"evaluate@{name}"):
+    for stage in ("import@cub", "preprocess@cub-gt", f"evaluate@{name}"):
         assert after[stage] == before[stage], stage
     again = _file_md5s(model)
     assert again.pop("mlflow_run.json") != files.pop("mlflow_run.json")

@@ -134,7 +134,6 @@ def test_each_job_trained_its_stage_on_the_shared_cache(cluster):
         assert m[1] == stage
         restored = set(m[2].split(", "))
         assert {s.split("@")[0] for s in restored} == {
-            "synth",
             "import",
             "import_masks",
             "preprocess",
