@@ -179,11 +179,7 @@ stages:
         - settings.${key}.replica_of
         - model.imagenet_weights  # pretrained_used in the metrics
         - loss.vgg_weights        # percept_enabled in the metrics
-        - eval.mask_threshold
-        - eval.voxel_resolution
-        - eval.global_alignment
-        - eval.inception_weights
-        - eval.qualitative_count
+        - eval                    # the evaluation protocol, every key
         - train.cpu_threads
       outs:
         - reports/eval/${key}
@@ -204,7 +200,7 @@ stages:
       - pipeline/perf.py
       - pipeline/settings.py
       - models/auto4_n4   # PERF_SETTING in pipeline/settings.py
-    params: [eval.latency_repeats, train.cpu_threads]
+    params: [perf.latency_repeats, train.cpu_threads]
     metrics:
       - reports/perf.json:
           cache: false

@@ -88,8 +88,10 @@ eval:
   voxel_resolution: 32
   global_alignment: false    # U-CMR mean bbox alignment before 3D IoU
   inception_weights: null    # local torchvision inception_v3 weights; null = no FID
-  latency_repeats: 20
   qualitative_count: 6
+
+perf:    # the perf stage's measurements (latency, memory), apart from the evaluation protocol
+  latency_repeats: 20        # timed forward passes after the warm-up
 
 # One entry per training setting of the paper's tables; a setting shared by tables is one entry.
 # `dvc repro` runs train@<name> and evaluate@<name> for each. Without ImageNet weights

@@ -19,8 +19,8 @@ cpu:     # the main job on a 2-core machine: synthetic benchmark, 64 px, 180 ste
   train.num_workers: 0
   train.deterministic: true
   train.artifacts_every_epochs: 2
-  eval.latency_repeats: 20
   eval.qualitative_count: 6
+  perf.latency_repeats: 20
 tiny:    # CI smoke: the whole graph on a tiny subset, a step per epoch
   data.synth.p3d_per_subtype: 5
   data.synth.cub_per_shape_type: 5
@@ -31,8 +31,8 @@ tiny:    # CI smoke: the whole graph on a tiny subset, a step per epoch
   train.max_steps_per_epoch: 1
   train.batch_size: 4
   train.artifacts_every_epochs: 1
-  eval.latency_repeats: 3
   eval.qualitative_count: 2
+  perf.latency_repeats: 3
 paper:   # the paper's schedule on real data, for a GPU (fill data.real.* first)
   data.source: real
   preprocess.image_size: 256
@@ -44,5 +44,5 @@ paper:   # the paper's schedule on real data, for a GPU (fill data.real.* first)
   train.num_workers: 4
   train.deterministic: true  # on CUDA: seeded, not bit-exact (docs/reproducibility.md)
   train.artifacts_every_epochs: 20
-  eval.latency_repeats: 100
   eval.qualitative_count: 16
+  perf.latency_repeats: 100

@@ -238,8 +238,14 @@ class EvalParams(_Section):
     voxel_resolution: int
     global_alignment: bool
     inception_weights: Optional[str]  # torchvision inception_v3 state dict
-    latency_repeats: int
     qualitative_count: int
+
+
+@dataclass(frozen=True)
+class PerfParams(_Section):
+    """The ``perf`` stage's measurements (latency and memory of one trained model)."""
+
+    latency_repeats: int  # timed forward passes after the warm-up
 
 
 @dataclass(frozen=True)
@@ -274,6 +280,7 @@ class Params(_Section):
     loss: LossParams
     train: TrainParams
     eval: EvalParams
+    perf: PerfParams
     settings: dict[str, Setting]
     # seed replicas of settings (``replica_of``, ``seed`` >= 1): seeds/dvc.yaml's runs
     seeds: dict[str, Setting]
@@ -704,7 +711,7 @@ def _with_value(line: str, value: str) -> str:
     return head + ("\n" if line.endswith("\n") else "")
 
 
-_SECTIONS = ("data", "preprocess", "model", "loss", "train", "eval")
+_SECTIONS = ("data", "preprocess", "model", "loss", "train", "eval", "perf")
 
 
 def _check_settings_and_build(raw: dict, src: str) -> Params:

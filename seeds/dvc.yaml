@@ -89,11 +89,7 @@ stages:
         - seeds.${key}.replica_of
         - model.imagenet_weights  # pretrained_used in the metrics
         - loss.vgg_weights        # percept_enabled in the metrics
-        - eval.mask_threshold
-        - eval.voxel_resolution
-        - eval.global_alignment
-        - eval.inception_weights
-        - eval.qualitative_count
+        - eval                    # the evaluation protocol, every key
         - train.cpu_threads
       outs:
         - seeds/eval/${key}

@@ -23,7 +23,7 @@ OUT = REPORTS / "perf.json"
 def main() -> None:
     params = params_or_exit()
     set_cpu_threads(params.train.cpu_threads)
-    repeats = params.eval.latency_repeats
+    repeats = params.perf.latency_repeats
     model_dir = MODELS / PERF_SETTING
     if read_alias(model_dir) is not None:
         raise SystemExit(f"error: {model_dir}: an alias, not a trained model")

@@ -199,12 +199,12 @@ def test_reads_are_recorded_with_their_dotted_keys():
         _ = sorted(p.settings)  # the table itself: the reader depends on all of it
         assert "settings" in recorded_reads()
         record_reads()
-        q = dataclasses.replace(p.eval, latency_repeats=1)  # copies the other fields
+        q = dataclasses.replace(p.eval, qualitative_count=1)  # copies the other fields
         assert recorded_reads() == [
-            f"eval.{k}" for k in sorted(RAW["eval"]) if k != "latency_repeats"
+            f"eval.{k}" for k in sorted(RAW["eval"]) if k != "qualitative_count"
         ]
         record_reads()
-        _ = q.voxel_resolution, q.latency_repeats  # built by hand: not traced
+        _ = q.voxel_resolution, q.qualitative_count  # built by hand: not traced
         assert recorded_reads() == []
     finally:
         record_reads(False)

@@ -44,9 +44,7 @@ def test_evaluate_reports_every_metric(test_split):
     ds = CropDataset(test_split / "pre", "test", classes)
     assert len(ds) == 18  # one instance per sub-type: 8 + 10
     model = MCMR(num_meanshapes=2, image_size=64, texture_nf=4, deform_hidden=32)
-    params = dataclasses.replace(
-        repo_params().eval, latency_repeats=1, qualitative_count=2
-    )
+    params = dataclasses.replace(repo_params().eval, qualitative_count=2)
     res = evaluate(model, ds, classes, params)
     m = res.metrics
     for key in (

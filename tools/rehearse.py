@@ -129,7 +129,7 @@ def rehearsal_params(
         "num_workers": 0,
         "artifacts_every_epochs": 1,
     }
-    raw["eval"]["latency_repeats"] = 2
+    raw["perf"]["latency_repeats"] = 2
     if settings is not None:
         unknown = sorted(set(settings) - set(raw["settings"]))
         if unknown:
