@@ -31,6 +31,7 @@ stages:
         - pipeline/data/importer.py
         - pipeline/data/manifest.py
         - pipeline/data/masks
+        - pipeline/data/maskset.py
         - pipeline/data/matlab.py
         - pipeline/data/pascal3d.py
         - pipeline/data/rle.py
@@ -62,6 +63,7 @@ stages:
         - pipeline/data/images.py
         - pipeline/data/manifest.py
         - pipeline/data/masks
+        - pipeline/data/maskset.py
         - pipeline/data/matlab.py
         - pipeline/data/rle.py
         - pipeline/data/schema.py
@@ -90,7 +92,9 @@ stages:
         - pipeline/data/errors.py
         - pipeline/data/images.py
         - pipeline/data/manifest.py
+        - pipeline/data/maskset.py
         - pipeline/data/preprocess.py
+        - pipeline/data/rle.py
         - pipeline/data/schema.py
         - pipeline/data/shapes.py
         - pipeline/geometry

@@ -665,6 +665,7 @@ def _attach_masks(
         mdir,
         mapping=masks.mapping,
         on_bad_record=masks.on_bad_record,
+        packed=False,  # the collection's masks/<source>/: one PNG per object
     )
     for reason, n in mask_meta["dropped"].items():
         writer.dropped[f"mask_{reason}"] += n

@@ -2,7 +2,9 @@
 
 For every object of a split (official ``utils/image.py``, section 1.4):
 
-1. the mask ``masks_dir/<id>.png`` (0/255, the source image's size) is read; an
+1. the object's mask (the source image's size) is read from ``masks_dir``: its
+   ``masks.json`` (mask import's output, :mod:`pipeline.data.maskset`), else
+   ``<id>.png`` (0/255); an
    object listed as dropped in ``masks_dir/meta.json`` (the segmenter found no
    instance, ...) is dropped and counted; a missing, unreadable, wrongly sized or
    empty mask is a bad record;
@@ -47,7 +49,7 @@ from PIL import Image
 from pipeline.atomic import AtomicDir, write_json
 from pipeline.data.boxes import apply_bbox_rule, crop_square, square_box
 from pipeline.data.errors import BadRecords, DataError, read_json
-from pipeline.data.images import open_image, read_mask
+from pipeline.data.images import open_image
 from pipeline.data.manifest import (
     check_bbox,
     check_camera,
@@ -57,6 +59,7 @@ from pipeline.data.manifest import (
     resolve_image,
     write_manifest,
 )
+from pipeline.data.maskset import MaskSet
 from pipeline.data.schema import CROP_COLUMNS, FORMAT_VERSION, SOURCE_COLUMNS, SPLITS
 from pipeline.data.shapes import SHAPES_FILE, pack_shapes
 from pipeline.geometry.camera import crop_camera
@@ -73,7 +76,7 @@ class _Crop(NamedTuple):
 
 
 def _crop_one(
-    row, collection_dir: Path, masks_dir: Path, size: int, pad: float, manifest: Path
+    row, collection_dir: Path, masks: MaskSet, size: int, pad: float, manifest: Path
 ):
     """One object -> :class:`_Crop`; raises :class:`DataError` for a bad record."""
     rid = repr(row.id)
@@ -104,10 +107,11 @@ def _crop_one(
         rid,
         "bbox",
     )
-    mpath = masks_dir / f"{row.id}.png"
-    mask = read_mask(mpath, rid, (w, h))
+    mask = masks.read(str(row.id), (w, h), rid)
     if not mask.any():
-        raise DataError(mpath, rid, "mask", "empty mask", reason="empty_mask")
+        raise DataError(
+            masks.file(str(row.id)), rid, "mask", "empty mask", reason="empty_mask"
+        )
     bbox, replaced = apply_bbox_rule(bbox, mask)
     ipath = resolve_image(collection_dir, row.image)
     img = open_image(ipath, rid)
@@ -147,6 +151,7 @@ class _Job:
 
     collection_dir: Path
     masks_dir: Path
+    masks: MaskSet  # the masks of masks_dir
     manifest: Path  # collection_dir / "manifest.parquet", named in errors
     image_size: int  # R
     pad_factor: float  # train / val; test uses 0
@@ -206,7 +211,7 @@ def _crop_or_reason(item: tuple[Any, bool], job: _Job, pad: float):
         return job.drops[row.id]
     try:
         return _crop_one(
-            row, job.collection_dir, job.masks_dir, job.image_size, pad, job.manifest
+            row, job.collection_dir, job.masks, job.image_size, pad, job.manifest
         )
     except DataError as err:
         return err
@@ -380,8 +385,9 @@ def preprocess(
 
     Args:
         collection_dir: source collection (``manifest.parquet`` + images).
-        masks_dir: ``<id>.png`` masks (import_masks / importer output) with an optional
-            ``meta.json`` naming dropped objects.
+        masks_dir: a mask set (:class:`~pipeline.data.maskset.MaskSet`: import_masks'
+            ``masks.json``, or ``<id>.png`` files) with an optional ``meta.json``
+            naming dropped objects.
         out_dir: ``out_dir/<split>/`` are (re)written atomically.
         image_size: R, the crop resolution.
         pad_factor: bbox padding for train / val (test uses 0).
@@ -424,6 +430,7 @@ def preprocess(
     job = _Job(
         collection_dir=collection_dir,
         masks_dir=masks_dir,
+        masks=MaskSet(masks_dir),
         manifest=man_path,
         image_size=image_size,
         pad_factor=pad_factor,

@@ -1,4 +1,4 @@
-"""Object masks: segmenter outputs or ground truth -> one full-image PNG per object.
+"""Object masks: segmenter outputs or ground truth -> one full-image mask per object.
 
 - :mod:`~pipeline.data.masks.rules`: which instance is an annotated object's mask;
 - :mod:`~pipeline.data.masks.formats`: the input formats (PNG, COCO RLE, detectron2,
@@ -6,7 +6,8 @@
   in the sibling modules ``png``, ``results`` (COCO RLE, detectron2), ``voc``,
   ``sbd`` and ``cmr``, on the base class and context of ``reader``;
 - :mod:`~pipeline.data.masks.importer`: :func:`import_masks`, which writes
-  ``<id>.png`` and ``meta.json`` for a source collection from one input or from a
+  a mask set (``masks.json``, :mod:`pipeline.data.maskset`; or ``<id>.png`` files)
+  and ``meta.json`` for a source collection from one input or from a
   chain of ground-truth inputs before it (:func:`gt_mask_chain`).
 """
 

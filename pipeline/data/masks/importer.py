@@ -2,8 +2,8 @@
 
 ``import_masks(collection_dir, source, fmt, masks_dir, out_dir)`` reads the masks of
 the objects of a source collection from one input (a segmenter's outputs, or one
-ground-truth folder) and writes ``out_dir/<id>.png`` (0/255, the source image's
-size) plus ``out_dir/meta.json`` (counts, dropped and skipped objects by reason,
+ground-truth folder) and writes ``out_dir/masks.json`` (every object's mask, the source
+image's size, as COCO RLE: :mod:`pipeline.data.maskset`) plus ``out_dir/meta.json`` (counts, dropped and skipped objects by reason,
 and their ids, so :func:`pipeline.data.preprocess.preprocess` can tell an
 officially dropped object from a missing file).
 
@@ -34,6 +34,8 @@ from pipeline.data.images import write_mask
 from pipeline.data.manifest import read_manifest
 from pipeline.data.masks.formats import MASK_FORMATS, check_mask_folder, open_reader
 from pipeline.data.masks.reader import ManifestRow, MaskReader, ReadContext
+from pipeline.data.maskset import MASKS_FILE, write_mask_set
+from pipeline.data.rle import encode_rle
 from pipeline.data.schema import FORMAT_VERSION
 
 if TYPE_CHECKING:
@@ -94,9 +96,10 @@ def import_masks(
     category_map: Mapping[str, str] | None = None,
     score_threshold: float = 0.5,
     on_bad_record: str = "error",
+    packed: bool = True,
     progress: bool = False,
 ) -> dict:
-    """Write one ``<id>.png`` per object of a source collection, from the first input
+    """Write the mask of each object of a source collection, from the first input
     of ``chain`` + ``[(fmt, masks_dir)]`` that has a mask for it.
 
     An input "has" a mask when it yields a non-empty one; its misses (no file, no
@@ -115,7 +118,8 @@ def import_masks(
         masks_dir: the input folder (for ``voc``: the VOC2012 folder; for
             ``hariharan``: SBD's ``dataset`` folder or ``masks_hariharan``; for
             ``cmr``: the folder of ``<class>.mat``), or None.
-        out_dir: written atomically: ``<id>.png`` (0/255, source image size) +
+        out_dir: written atomically: ``masks.json`` (:data:`~pipeline.data.maskset.MASKS_FILE`:
+            ``{id: COCO RLE}``, source image size) +
             ``meta.json``: ``written``, ``dropped`` / ``dropped_ids`` (the last
             input's reason, ``no_instance`` / ``empty_mask`` ...; with a chain also
             ``no_gt_mask_for_test``, or ``no_gt_mask`` without ``masks_dir``),
@@ -132,6 +136,9 @@ def import_masks(
         score_threshold: minimum detection score.
         on_bad_record: ``error`` or ``skip`` for bad records (mask of the wrong size,
             bad RLE, unreadable PNG, ...).
+        packed: True: the masks go into ``masks.json`` (a mask set, what
+            preprocessing reads); False: one ``<id>.png`` (0/255) each, the ``png``
+            segmenter-output layout of a source collection's ``masks/<source>/``.
         progress: show a tqdm bar.
 
     Returns:
@@ -162,7 +169,15 @@ def import_masks(
     desc = f"masks {source}" + ("+gt" if chain else "")
     with atomic_dir(out_dir) as tmp:
         for r in tqdm(rows, desc=desc, disable=not progress):
-            _import_object(r, gt, own, str(r.split) in gt_only, tmp, bad, tally)
+            mask = _import_object(r, gt, own, str(r.split) in gt_only, bad, tally)
+            if mask is None:
+                continue
+            if packed:
+                tally.rles[r.id] = encode_rle(mask)
+            else:
+                write_mask(tmp / f"{r.id}.png", mask)
+        if packed:
+            write_mask_set(tmp / MASKS_FILE, tally.rles)
         meta = {
             "format_version": FORMAT_VERSION,
             "source": source,
@@ -197,6 +212,7 @@ class _Tally:
     dropped: Counter[str] = field(default_factory=Counter)
     dropped_ids: dict[str, list[str]] = field(default_factory=lambda: defaultdict(list))
     skipped_ids: list[str] = field(default_factory=list)
+    rles: dict[str, dict] = field(default_factory=dict)  # id -> COCO RLE, written
 
     def counts(self) -> dict:
         """``written``, ``dropped`` / ``dropped_ids`` and ``skipped_ids``."""
@@ -309,11 +325,10 @@ def _import_object(
     gt: list[tuple[str, MaskReader]],
     own: list[tuple[str, MaskReader]],
     gt_only: bool,
-    out: Path,
     bad: BadRecords,
     tally: _Tally,
-) -> None:
-    """Write the mask of one object (row ``r``) into ``out`` and count what happened.
+) -> np.ndarray | None:
+    """The mask of one object (row ``r``), (H, W) bool, or None; counts what happened.
 
     ``gt``: the chain's readers; ``own``: the one of ``fmt`` / ``masks_dir`` (or
     none); ``gt_only``: the object's split takes ground truth only.
@@ -324,7 +339,7 @@ def _import_object(
     except DataError as err:
         bad(err)
         tally.skipped_ids.append(r.id)
-        return
+        return None
     if winner is None:
         if gt_only:
             reason = "no_gt_mask_for_test"
@@ -332,10 +347,10 @@ def _import_object(
             reason = "no_gt_mask"
         tally.dropped[reason] += 1
         tally.dropped_ids[reason].append(r.id)
-        return
-    write_mask(out / f"{r.id}.png", mask)
+        return None
     tally.won[winner] += 1
     tally.mask_sources[r.id] = winner
+    return np.asarray(mask) != 0
 
 
 def _first_mask(

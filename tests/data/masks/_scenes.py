@@ -13,6 +13,7 @@ from pipeline.data.fixtures.formats import write_cmr as _write_cmr
 from pipeline.data.fixtures.formats import write_mask_png, write_voc_png
 from pipeline.data.fixtures.formats import write_sbd_inst as _write_sbd_inst
 from pipeline.data.manifest import manifest_frame
+from pipeline.data.maskset import MaskSet
 
 W, H = 40, 30
 
@@ -64,8 +65,9 @@ def make_collection(root, objects, keypoints=None):
     return root
 
 
-def read_png(p):
-    return np.asarray(Image.open(p)) > 127
+def read_written(out_dir, oid):
+    """(H, W) bool: the mask that import_masks wrote into ``out_dir`` for ``oid``."""
+    return MaskSet(out_dir).read(oid)
 
 
 def coco_collection(tmp_path):

@@ -11,7 +11,7 @@ from tests.data.masks._scenes import (
     H,
     W,
     make_collection,
-    read_png,
+    read_written,
     rect,
     square_poly,
     write_cmr,
@@ -62,11 +62,11 @@ def test_cmr_polygons_match_image_and_record(tmp_path):
     meta = import_masks(col, "gt", "cmr", cmr, tmp_path / "out")
     # our id's object index = voc_rec_id: record 1, not the first polygon of the image
     np.testing.assert_array_equal(
-        read_png(tmp_path / "out" / f"car_pascal_{a}_1.png"), rect(5, 6, 19, 19)
+        read_written(tmp_path / "out", f"car_pascal_{a}_1"), rect(5, 6, 19, 19)
     )
     # an id without an index: every polygon of the image (official), least outside wins
     np.testing.assert_array_equal(
-        read_png(tmp_path / "out" / "plain.png"), rect(8, 8, 18, 18)
+        read_written(tmp_path / "out", "plain"), rect(8, 8, 18, 18)
     )
     assert meta["dropped_ids"] == {
         "no_cmr_file": ["abus"],
@@ -84,7 +84,7 @@ def test_cmr_polygons_match_image_and_record(tmp_path):
     meta2 = import_masks(col, "gt", "cmr", cmr, tmp_path / "out2")
     assert meta2["dropped_ids"] == meta["dropped_ids"] and meta2["written"] == 2
     np.testing.assert_array_equal(
-        read_png(tmp_path / "out2" / f"car_pascal_{a}_1.png"), rect(5, 6, 19, 19)
+        read_written(tmp_path / "out2", f"car_pascal_{a}_1"), rect(5, 6, 19, 19)
     )
     # bad records: vertex count mismatch, missing field
     px, py = square_poly(5, 6, 19, 19)

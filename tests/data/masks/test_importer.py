@@ -10,6 +10,7 @@ import pytest
 
 from pipeline.data.errors import DataError
 from pipeline.data.masks import gt_mask_chain, import_masks
+from pipeline.data.maskset import MaskSet
 from tests.conftest import repo_params
 from tests.data.masks._scenes import (
     H,
@@ -17,7 +18,6 @@ from tests.data.masks._scenes import (
     coco_collection,
     gt_scene,
     make_collection,
-    read_png,
     rect,
     write_sbd_inst,
 )
@@ -56,9 +56,10 @@ def test_fallback_precedence_and_meta(tmp_path):
         f"car_pascal_{st[3]}_1": ("pointrend", rect(4, 5, 19, 19)),  # train: segmenter
         f"car_pascal_{st[1]}_2": ("hariharan", seg2 == 2),  # test with GT
     }
+    masks = MaskSet(out)
     for oid, (_, m) in expected.items():
-        np.testing.assert_array_equal(read_png(out / f"{oid}.png"), m)
-    assert sorted(p.stem for p in out.glob("*.png")) == sorted(expected)
+        np.testing.assert_array_equal(masks.read(oid), m)
+    assert masks.ids() == sorted(expected)
     assert meta["won"] == {"voc": 1, "hariharan": 2, "cmr": 1, "pointrend": 1}
     assert meta["mask_sources"] == {k: v[0] for k, v in expected.items()}
     assert meta["written"] == 5 and meta["objects"] == 7
@@ -146,7 +147,7 @@ def test_one_input_is_the_chain_less_case(tmp_path):
     )
     # the test object takes the segmenter's mask: no ground truth to prefer
     written = [f"car_pascal_{st[3]}_1", f"car_pascal_{st[3]}_2"]
-    assert sorted(p.stem for p in (tmp_path / "out").glob("*.png")) == written
+    assert MaskSet(tmp_path / "out").ids() == written
     assert meta["fmt"] == "png" and meta["masks_dir"] == str(segm)
     assert "won" not in meta and "chain" not in meta
     assert meta["dropped_ids"] == {"empty_mask": [f"car_pascal_{st[4]}_1"]}

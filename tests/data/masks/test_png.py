@@ -10,7 +10,7 @@ from PIL import Image
 
 from pipeline.data.errors import DataError
 from pipeline.data.masks import import_masks
-from tests.data.masks._scenes import H, W, make_collection, read_png, rect
+from tests.data.masks._scenes import H, W, make_collection, read_written, rect
 
 
 def test_png_format_and_empty_dropped(tmp_path):
@@ -29,7 +29,7 @@ def test_png_format_and_empty_dropped(tmp_path):
     Image.fromarray(np.zeros((H, W), np.uint8)).save(src / "o2.png")
     meta = import_masks(col, "pointrend", "png", src, tmp_path / "out")
     np.testing.assert_array_equal(
-        read_png(tmp_path / "out" / "o1.png"), rect(5, 5, 15, 15)
+        read_written(tmp_path / "out", "o1"), rect(5, 5, 15, 15)
     )
     assert not (tmp_path / "out" / "o2.png").exists()
     assert meta["written"] == 1 and meta["dropped"] == {"empty_mask": 1}

@@ -9,7 +9,7 @@ import pytest
 
 from pipeline.data.errors import DataError
 from pipeline.data.masks import encode_rle, import_masks
-from tests.data.masks._scenes import H, W, coco_collection, read_png, rect
+from tests.data.masks._scenes import H, W, coco_collection, read_written, rect
 
 
 def test_coco_rle_matches_each_object(tmp_path):
@@ -51,10 +51,10 @@ def test_coco_rle_matches_each_object(tmp_path):
     (src / "instances.json").write_text(json.dumps(inst))
     meta = import_masks(col, "pointrend", "coco_rle", src, tmp_path / "out")
     np.testing.assert_array_equal(
-        read_png(tmp_path / "out" / "a1.png"), rect(2, 3, 12, 12)
+        read_written(tmp_path / "out", "a1"), rect(2, 3, 12, 12)
     )
     np.testing.assert_array_equal(
-        read_png(tmp_path / "out" / "a2.png"), rect(21, 5, 35, 24)
+        read_written(tmp_path / "out", "a2"), rect(21, 5, 35, 24)
     )
     assert meta["dropped"] == {"no_instance": 1} and meta["dropped_ids"] == {
         "no_instance": ["b1"]
@@ -66,7 +66,7 @@ def test_coco_rle_matches_each_object(tmp_path):
         match=r"instances\.json: record 1: field segmentation\.size: mask is 40x32",
     ):
         import_masks(col, "pointrend", "coco_rle", src, tmp_path / "out")
-    assert read_png(tmp_path / "out" / "a2.png").any()  # previous output intact
+    assert read_written(tmp_path / "out", "a2").any()  # previous output intact
 
 
 def test_detectron2_results_with_mapping_and_keypoint_union(tmp_path):
@@ -114,7 +114,7 @@ def test_detectron2_results_with_mapping_and_keypoint_union(tmp_path):
         col, "maskrcnn", "detectron2", src, tmp_path / "out", mapping=mapping
     )
     np.testing.assert_array_equal(
-        read_png(tmp_path / "out" / "a2.png"), car | truck
+        read_written(tmp_path / "out", "a2"), car | truck
     )  # car + truck = car
     assert meta["dropped"] == {"no_instance": 2}  # a1: only a person there; b1: nothing
     with pytest.raises(DataError, match="need a mapping"):

@@ -8,11 +8,11 @@ from PIL import Image
 
 from pipeline.data.errors import DataError
 from pipeline.data.masks import detect_mask_format, import_masks
+from pipeline.data.maskset import MaskSet
 from tests.data.masks._scenes import (
     H,
     W,
     make_collection,
-    read_png,
     sbd_scene,
     write_sbd_inst,
 )
@@ -39,8 +39,9 @@ def test_hariharan_sbd_inst_mat(tmp_path):
     # SBD's dataset/ folder or its parent benchmark_RELEASE/
     meta = import_masks(col, "gt", "hariharan", sbd.parent, tmp_path / "out")
     # no dilation: exactly the SBD instance
-    np.testing.assert_array_equal(read_png(tmp_path / "out" / "s1.png"), seg == 1)
-    np.testing.assert_array_equal(read_png(tmp_path / "out" / "s3.png"), seg == 2)
+    masks = MaskSet(tmp_path / "out")
+    np.testing.assert_array_equal(masks.read("s1"), seg == 1)
+    np.testing.assert_array_equal(masks.read("s3"), seg == 2)
     assert meta["written"] == 2
     assert meta["dropped_ids"] == {
         "no_instance": ["s5"],  # the person is not a bus
@@ -88,7 +89,7 @@ def test_hariharan_official_png_layout(tmp_path):
         root / "15" / "2008_000001__001.png"
     )  # a person covering everything: another class folder, ignored
     meta = import_masks(col, "gt", "hariharan", root, tmp_path / "out")
-    np.testing.assert_array_equal(read_png(tmp_path / "out" / "h1.png"), seg == 1)
+    np.testing.assert_array_equal(MaskSet(tmp_path / "out").read("h1"), seg == 1)
     assert meta["written"] == 1
     with pytest.raises(DataError, match=r"col: field masks_dir: neither SBD's inst/"):
         import_masks(col, "gt", "hariharan", col, tmp_path / "out2")

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from pipeline.data.masks import import_masks, voc_object_mask
-from tests.data.masks._scenes import H, W, make_collection, palette_png, read_png
+from tests.data.masks._scenes import H, W, make_collection, palette_png, read_written
 
 
 def test_voc_rule(tmp_path):
@@ -36,5 +36,5 @@ def test_voc_rule(tmp_path):
         voc_object_mask(obj, cls, 7, (10, 10, 14, 14)) is None
     )  # mostly outside that box
     meta = import_masks(col, "gt", "voc", voc, tmp_path / "out")
-    np.testing.assert_array_equal(read_png(tmp_path / "out" / "c1.png"), expected)
+    np.testing.assert_array_equal(read_written(tmp_path / "out", "c1"), expected)
     assert meta["dropped"] == {"no_voc_segmentation": 1, "voc_not_clean": 1}
