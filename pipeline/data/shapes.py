@@ -18,6 +18,7 @@ K = 0.
 from __future__ import annotations
 
 import os
+import zipfile
 from collections.abc import Iterable
 from pathlib import Path
 
@@ -26,6 +27,10 @@ import torch
 
 from pipeline.atomic import write_npz
 from pipeline.data.errors import DataError
+
+# what np.load raises for a file that is not a readable .npz (a truncated or corrupt
+# zip raises BadZipFile or EOFError, a pickled array ValueError, a missing member KeyError)
+_UNREADABLE = (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile)
 
 SHAPES_FILE = "shapes.npz"
 
@@ -64,7 +69,7 @@ def pack_shapes(
         try:
             with np.load(path) as z:
                 v, f = np.asarray(z["verts"], np.float32), np.asarray(z["faces"])
-        except (OSError, ValueError, KeyError) as e:
+        except _UNREADABLE as e:
             raise DataError(path, sid, "verts/faces", f"unreadable: {e}") from None
         if v.ndim != 2 or v.shape[1] != 3 or f.ndim != 2 or f.shape[1] != 3:
             raise DataError(
@@ -100,7 +105,7 @@ def load_shapes(
 
     Raises:
         DataError: no ``shapes.npz`` (a split preprocessed before it was written:
-            rerun preprocess), or an id it does not hold.
+            rerun preprocess), an unreadable one, or an id it does not hold.
     """
     path = Path(split_dir) / SHAPES_FILE
     if not path.is_file():
@@ -111,9 +116,12 @@ def load_shapes(
             "no packed ground-truth shapes; rerun preprocess",
             reason="missing_file",
         )
-    with np.load(path, allow_pickle=False) as z:
-        ids, verts, faces = z["ids"].tolist(), z["verts"], z["faces"]
-        vo, fo = z["verts_offsets"], z["faces_offsets"]
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            ids, verts, faces = z["ids"].tolist(), z["verts"], z["faces"]
+            vo, fo = z["verts_offsets"], z["faces_offsets"]
+    except _UNREADABLE as e:
+        raise DataError(path, None, "ids/verts/faces", f"unreadable: {e}") from None
     index = {sid: k for k, sid in enumerate(ids)}
     out = {}
     for sid in sorted({s for s in shape_ids if isinstance(s, str) and s}):

@@ -61,6 +61,23 @@ def test_bad_input_names_the_file_and_shape(tmp_path):
         load_shapes(tmp_path, ["y"])
 
 
+@pytest.mark.parametrize("content", [b"PK\x03\x04 truncated", b"", b"not a zip"])
+def test_a_corrupt_npz_is_a_data_error_naming_the_file(tmp_path, content):
+    col = tmp_path / "col"
+    (col / "shapes").mkdir(parents=True)
+    (col / "shapes" / "z.npz").write_bytes(content)
+    with pytest.raises(
+        DataError, match=r"z\.npz: record z: field verts/faces: unreadable"
+    ):
+        pack_shapes(col, ["z"], tmp_path / "o.npz")
+    (tmp_path / "split").mkdir()
+    (tmp_path / "split" / SHAPES_FILE).write_bytes(content)
+    with pytest.raises(
+        DataError, match=r"shapes\.npz: field ids/verts/faces: unreadable"
+    ):
+        load_shapes(tmp_path / "split", ["z"])
+
+
 def test_preprocess_packs_each_splits_shapes(tmp_path):
     objs = default_objects()  # splits: train x3, val, test x2
     for i, o in enumerate(objs):
