@@ -417,10 +417,9 @@ def preprocess(
         )
     drops, meta_source = _mask_drops(masks_dir)
     col_meta = collection_dir / "meta.json"
+    col_meta_dict = read_json(col_meta)
     try:
-        col_source = collection_source(read_json(col_meta))
-    except DataError:
-        raise
+        col_source = collection_source(col_meta_dict)
     except ValueError as e:
         raise DataError(col_meta, None, "made_by / importer", str(e)) from None
     splits = _check_splits(splits, man_path)
