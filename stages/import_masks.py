@@ -1,4 +1,4 @@
-"""Stage `import_masks@<dataset>-<source>`: segmenter outputs -> a mask set (masks.json).
+"""Stage `import_masks@<dataset>-<source>`: segmenter outputs -> a mask set, masks.json.
 
 Usage: python -m stages.import_masks p3d-pointrend|p3d-maskrcnn|cub-gt
 The synthetic benchmark ships its masks in the external segmenters' formats

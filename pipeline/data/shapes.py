@@ -28,8 +28,8 @@ import torch
 from pipeline.atomic import write_npz
 from pipeline.data.errors import DataError
 
-# what np.load raises for a file that is not a readable .npz (a truncated or corrupt
-# zip raises BadZipFile or EOFError, a pickled array ValueError, a missing member KeyError)
+# what np.load raises for a file that is not a readable .npz: a truncated or corrupt
+# zip BadZipFile or EOFError, a pickled array ValueError, a missing member KeyError
 _UNREADABLE = (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile)
 
 SHAPES_FILE = "shapes.npz"

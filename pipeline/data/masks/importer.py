@@ -2,10 +2,11 @@
 
 ``import_masks(collection_dir, source, fmt, masks_dir, out_dir)`` reads the masks of
 the objects of a source collection from one input (a segmenter's outputs, or one
-ground-truth folder) and writes ``out_dir/masks.json`` (every object's mask, the source
-image's size, as COCO RLE: :mod:`pipeline.data.maskset`) plus ``out_dir/meta.json`` (counts, dropped and skipped objects by reason,
-and their ids, so :func:`pipeline.data.preprocess.preprocess` can tell an
-officially dropped object from a missing file).
+ground-truth folder) and writes ``out_dir/masks.json`` (every object's mask, the
+source image's size, as COCO RLE: a mask set, :mod:`pipeline.data.maskset`) plus
+``out_dir/meta.json`` (counts, dropped and skipped objects by reason, and their ids,
+so :func:`pipeline.data.preprocess.preprocess` can tell an officially dropped object
+from a missing file).
 
 Ground-truth precedence (official ``datasets/pascal3d/dataset.py``): with a
 ``chain`` of ground-truth inputs (VOC > SBD > CMR, :func:`gt_mask_chain` from
@@ -118,8 +119,9 @@ def import_masks(
         masks_dir: the input folder (for ``voc``: the VOC2012 folder; for
             ``hariharan``: SBD's ``dataset`` folder or ``masks_hariharan``; for
             ``cmr``: the folder of ``<class>.mat``), or None.
-        out_dir: written atomically: ``masks.json`` (:data:`~pipeline.data.maskset.MASKS_FILE`:
-            ``{id: COCO RLE}``, source image size) +
+        out_dir: written atomically: ``masks.json``
+            (:data:`~pipeline.data.maskset.MASKS_FILE`: ``{id: COCO RLE}``, source
+            image size) +
             ``meta.json``: ``written``, ``dropped`` / ``dropped_ids`` (the last
             input's reason, ``no_instance`` / ``empty_mask`` ...; with a chain also
             ``no_gt_mask_for_test``, or ``no_gt_mask`` without ``masks_dir``),
