@@ -150,8 +150,7 @@ class _Job:
     """What every split of one :func:`preprocess` run shares."""
 
     collection_dir: Path
-    masks_dir: Path
-    masks: MaskSet  # the masks of masks_dir
+    masks: MaskSet  # the mask set (its folder: masks.folder)
     manifest: Path  # collection_dir / "manifest.parquet", named in errors
     image_size: int  # R
     pad_factor: float  # train / val; test uses 0
@@ -347,7 +346,7 @@ def _write_split(
         "mask_source": job.source,
         "collection": str(job.collection_dir),
         "collection_source": job.collection_source,
-        "masks_dir": str(job.masks_dir),
+        "masks_dir": str(job.masks.folder),
         "total": k,
         "counts": {
             str(c): int(v)
@@ -428,7 +427,6 @@ def preprocess(
     duplicate = df["id"].astype(str).duplicated().to_numpy()  # all but the first
     job = _Job(
         collection_dir=collection_dir,
-        masks_dir=masks_dir,
         masks=MaskSet(masks_dir),
         manifest=man_path,
         image_size=image_size,
