@@ -169,17 +169,18 @@ def import_masks(
     gt_only = set(gt_only_splits) if chain else set()
     tally = _Tally(won=Counter({name: 0 for name, _ in gt + own}))
     desc = f"masks {source}" + ("+gt" if chain else "")
+    rles: dict[str, dict] = {}  # id -> COCO RLE, when packed
     with atomic_dir(out_dir) as tmp:
         for r in tqdm(rows, desc=desc, disable=not progress):
             mask = _import_object(r, gt, own, str(r.split) in gt_only, bad, tally)
             if mask is None:
                 continue
             if packed:
-                tally.rles[r.id] = encode_rle(mask)
+                rles[r.id] = encode_rle(mask)
             else:
                 write_mask(tmp / f"{r.id}.png", mask)
         if packed:
-            write_mask_set(tmp / MASKS_FILE, tally.rles)
+            write_mask_set(tmp / MASKS_FILE, rles)
         meta = {
             "format_version": FORMAT_VERSION,
             "source": source,
@@ -214,7 +215,6 @@ class _Tally:
     dropped: Counter[str] = field(default_factory=Counter)
     dropped_ids: dict[str, list[str]] = field(default_factory=lambda: defaultdict(list))
     skipped_ids: list[str] = field(default_factory=list)
-    rles: dict[str, dict] = field(default_factory=dict)  # id -> COCO RLE, written
 
     def counts(self) -> dict:
         """``written``, ``dropped`` / ``dropped_ids`` and ``skipped_ids``."""
