@@ -179,8 +179,6 @@ stages:
         - settings.${key}.classes
         - settings.${key}.masks
         - settings.${key}.pretrained
-        - settings.${key}.seed    # seed and seed group in the metrics
-        - settings.${key}.replica_of
         - model.imagenet_weights  # pretrained_used in the metrics
         - loss.vgg_weights        # percept_enabled in the metrics
         - eval                    # the evaluation protocol, every key

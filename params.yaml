@@ -101,68 +101,70 @@ perf:    # the perf stage's measurements (latency, memory), apart from the evalu
 # records the alias and trains nothing.
 settings:
   aeroplane_n8:  {dataset: p3d, classes: [aeroplane],
-                  masks: maskrcnn, meanshapes: 8, subdivision: [3, 4], pretrained: true, twin: null, seed: 0, replica_of: null}
+                  masks: maskrcnn, meanshapes: 8, subdivision: [3, 4], pretrained: true, twin: null}
   car_n10:       {dataset: p3d, classes: [car],
-                  masks: maskrcnn, meanshapes: 10, subdivision: [3, 4], pretrained: true, twin: null, seed: 0, replica_of: null}
+                  masks: maskrcnn, meanshapes: 10, subdivision: [3, 4], pretrained: true, twin: null}
   aerocar_n2_maskrcnn: {dataset: p3d, classes: [aeroplane, car],
-                  masks: maskrcnn, meanshapes: 2, subdivision: [3, 4], pretrained: true, twin: null, seed: 0, replica_of: null}
-  aerocar_n1: &aerocar_n1 {dataset: p3d, classes: [aeroplane, car],
-                  masks: pointrend, meanshapes: 1, subdivision: [3, 4], pretrained: true, twin: null, seed: 0, replica_of: null}
-  aerocar_n2: &aerocar_n2 {dataset: p3d, classes: [aeroplane, car],
-                  masks: pointrend, meanshapes: 2, subdivision: [3, 4], pretrained: true, twin: null, seed: 0, replica_of: null}
+                  masks: maskrcnn, meanshapes: 2, subdivision: [3, 4], pretrained: true, twin: null}
+  aerocar_n1: {dataset: p3d, classes: [aeroplane, car],
+                  masks: pointrend, meanshapes: 1, subdivision: [3, 4], pretrained: true, twin: null}
+  aerocar_n2: {dataset: p3d, classes: [aeroplane, car],
+                  masks: pointrend, meanshapes: 2, subdivision: [3, 4], pretrained: true, twin: null}
   aerocar_n2_scratch: {dataset: p3d, classes: [aeroplane, car],
-                  masks: pointrend, meanshapes: 2, subdivision: [3, 4], pretrained: false, twin: aerocar_n2, seed: 0, replica_of: null}
-  auto4_n1: &auto4_n1 {dataset: p3d, classes: [bicycle, bus, car, motorbike],
-                  masks: pointrend, meanshapes: 1, subdivision: [3, 4], pretrained: true, twin: null, seed: 0, replica_of: null}
-  auto4_n4: &auto4_n4 {dataset: p3d, classes: [bicycle, bus, car, motorbike],
-                  masks: pointrend, meanshapes: 4, subdivision: [3, 4], pretrained: true, twin: null, seed: 0, replica_of: null}
-  auto4_n4_l3: &auto4_n4_l3 {dataset: p3d, classes: [bicycle, bus, car, motorbike],
-                  masks: pointrend, meanshapes: 4, subdivision: [3, 3], pretrained: true, twin: null, seed: 0, replica_of: null}
-  auto4_n4_l4: &auto4_n4_l4 {dataset: p3d, classes: [bicycle, bus, car, motorbike],
-                  masks: pointrend, meanshapes: 4, subdivision: [4, 4], pretrained: true, twin: null, seed: 0, replica_of: null}
+                  masks: pointrend, meanshapes: 2, subdivision: [3, 4], pretrained: false, twin: aerocar_n2}
+  auto4_n1: {dataset: p3d, classes: [bicycle, bus, car, motorbike],
+                  masks: pointrend, meanshapes: 1, subdivision: [3, 4], pretrained: true, twin: null}
+  auto4_n4: {dataset: p3d, classes: [bicycle, bus, car, motorbike],
+                  masks: pointrend, meanshapes: 4, subdivision: [3, 4], pretrained: true, twin: null}
+  auto4_n4_l3: {dataset: p3d, classes: [bicycle, bus, car, motorbike],
+                  masks: pointrend, meanshapes: 4, subdivision: [3, 3], pretrained: true, twin: null}
+  auto4_n4_l4: {dataset: p3d, classes: [bicycle, bus, car, motorbike],
+                  masks: pointrend, meanshapes: 4, subdivision: [4, 4], pretrained: true, twin: null}
   auto4_n4_maskrcnn: {dataset: p3d, classes: [bicycle, bus, car, motorbike],
-                  masks: maskrcnn, meanshapes: 4, subdivision: [3, 4], pretrained: true, twin: null, seed: 0, replica_of: null}
+                  masks: maskrcnn, meanshapes: 4, subdivision: [3, 4], pretrained: true, twin: null}
   auto4_n4_scratch: {dataset: p3d, classes: [bicycle, bus, car, motorbike],
-                  masks: pointrend, meanshapes: 4, subdivision: [3, 4], pretrained: false, twin: auto4_n4, seed: 0, replica_of: null}
-  all12_n1: &all12_n1 {dataset: p3d, classes: [aeroplane, bicycle, boat, bottle, bus, car, chair,
+                  masks: pointrend, meanshapes: 4, subdivision: [3, 4], pretrained: false, twin: auto4_n4}
+  all12_n1: {dataset: p3d, classes: [aeroplane, bicycle, boat, bottle, bus, car, chair,
                   diningtable, motorbike, sofa, train, tvmonitor],
-                  masks: pointrend, meanshapes: 1, subdivision: [3, 4], pretrained: true, twin: null, seed: 0, replica_of: null}
-  all12_n12: &all12_n12 {dataset: p3d, classes: [aeroplane, bicycle, boat, bottle, bus, car, chair,
+                  masks: pointrend, meanshapes: 1, subdivision: [3, 4], pretrained: true, twin: null}
+  all12_n12: {dataset: p3d, classes: [aeroplane, bicycle, boat, bottle, bus, car, chair,
                   diningtable, motorbike, sofa, train, tvmonitor],
-                  masks: pointrend, meanshapes: 12, subdivision: [3, 4], pretrained: true, twin: null, seed: 0, replica_of: null}
+                  masks: pointrend, meanshapes: 12, subdivision: [3, 4], pretrained: true, twin: null}
   cub_n1:        {dataset: cub, classes: [bird],
-                  masks: gt, meanshapes: 1, subdivision: [3, 4], pretrained: true, twin: null, seed: 0, replica_of: null}
+                  masks: gt, meanshapes: 1, subdivision: [3, 4], pretrained: true, twin: null}
   cub_n10:       {dataset: cub, classes: [bird],
-                  masks: gt, meanshapes: 10, subdivision: [3, 4], pretrained: true, twin: null, seed: 0, replica_of: null}
+                  masks: gt, meanshapes: 10, subdivision: [3, 4], pretrained: true, twin: null}
   cub_n14:       {dataset: cub, classes: [bird],
-                  masks: gt, meanshapes: 14, subdivision: [3, 4], pretrained: true, twin: null, seed: 0, replica_of: null}
+                  masks: gt, meanshapes: 14, subdivision: [3, 4], pretrained: true, twin: null}
   cub_n14_scratch: {dataset: cub, classes: [bird],
-                  masks: gt, meanshapes: 14, subdivision: [3, 4], pretrained: false, twin: cub_n14, seed: 0, replica_of: null}
+                  masks: gt, meanshapes: 14, subdivision: [3, 4], pretrained: false, twin: cub_n14}
   cub_n18:       {dataset: cub, classes: [bird],
-                  masks: gt, meanshapes: 18, subdivision: [3, 4], pretrained: true, twin: null, seed: 0, replica_of: null}
+                  masks: gt, meanshapes: 18, subdivision: [3, 4], pretrained: true, twin: null}
 
 # Seed replicas: the settings the claims compare (Table 4's 1-vs-N pairs, Table 5's three
 # subdivision rows, the 2-class selection) twice more, each trained with train.seed + `seed`.
 # Their own pipeline, seeds/dvc.yaml (`make repro-seeds`; a plain `dvc repro` leaves them
 # out): outputs under seeds/, and the claims decided over the 3 seeds in seeds/README.md.
-# `<<: *name` repeats the setting (checked at load: a replica differs in its seed only).
+# A replica names its setting and seed index; every other field is the setting's, read from
+# `settings:` (its train stage depends on settings.<replica_of> and seeds.<name>). `dataset`
+# and `masks` are repeated for seeds/dvc.yaml's data paths (checked at load).
 seeds:
-  aerocar_n1-s1: {<<: *aerocar_n1, seed: 1, replica_of: aerocar_n1}
-  aerocar_n1-s2: {<<: *aerocar_n1, seed: 2, replica_of: aerocar_n1}
-  aerocar_n2-s1: {<<: *aerocar_n2, seed: 1, replica_of: aerocar_n2}
-  aerocar_n2-s2: {<<: *aerocar_n2, seed: 2, replica_of: aerocar_n2}
-  auto4_n1-s1: {<<: *auto4_n1, seed: 1, replica_of: auto4_n1}
-  auto4_n1-s2: {<<: *auto4_n1, seed: 2, replica_of: auto4_n1}
-  auto4_n4-s1: {<<: *auto4_n4, seed: 1, replica_of: auto4_n4}
-  auto4_n4-s2: {<<: *auto4_n4, seed: 2, replica_of: auto4_n4}
-  auto4_n4_l3-s1: {<<: *auto4_n4_l3, seed: 1, replica_of: auto4_n4_l3}
-  auto4_n4_l3-s2: {<<: *auto4_n4_l3, seed: 2, replica_of: auto4_n4_l3}
-  auto4_n4_l4-s1: {<<: *auto4_n4_l4, seed: 1, replica_of: auto4_n4_l4}
-  auto4_n4_l4-s2: {<<: *auto4_n4_l4, seed: 2, replica_of: auto4_n4_l4}
-  all12_n1-s1: {<<: *all12_n1, seed: 1, replica_of: all12_n1}
-  all12_n1-s2: {<<: *all12_n1, seed: 2, replica_of: all12_n1}
-  all12_n12-s1: {<<: *all12_n12, seed: 1, replica_of: all12_n12}
-  all12_n12-s2: {<<: *all12_n12, seed: 2, replica_of: all12_n12}
+  aerocar_n1-s1: {replica_of: aerocar_n1, seed: 1, dataset: p3d, masks: pointrend}
+  aerocar_n1-s2: {replica_of: aerocar_n1, seed: 2, dataset: p3d, masks: pointrend}
+  aerocar_n2-s1: {replica_of: aerocar_n2, seed: 1, dataset: p3d, masks: pointrend}
+  aerocar_n2-s2: {replica_of: aerocar_n2, seed: 2, dataset: p3d, masks: pointrend}
+  auto4_n1-s1: {replica_of: auto4_n1, seed: 1, dataset: p3d, masks: pointrend}
+  auto4_n1-s2: {replica_of: auto4_n1, seed: 2, dataset: p3d, masks: pointrend}
+  auto4_n4-s1: {replica_of: auto4_n4, seed: 1, dataset: p3d, masks: pointrend}
+  auto4_n4-s2: {replica_of: auto4_n4, seed: 2, dataset: p3d, masks: pointrend}
+  auto4_n4_l3-s1: {replica_of: auto4_n4_l3, seed: 1, dataset: p3d, masks: pointrend}
+  auto4_n4_l3-s2: {replica_of: auto4_n4_l3, seed: 2, dataset: p3d, masks: pointrend}
+  auto4_n4_l4-s1: {replica_of: auto4_n4_l4, seed: 1, dataset: p3d, masks: pointrend}
+  auto4_n4_l4-s2: {replica_of: auto4_n4_l4, seed: 2, dataset: p3d, masks: pointrend}
+  all12_n1-s1: {replica_of: all12_n1, seed: 1, dataset: p3d, masks: pointrend}
+  all12_n1-s2: {replica_of: all12_n1, seed: 2, dataset: p3d, masks: pointrend}
+  all12_n12-s1: {replica_of: all12_n12, seed: 1, dataset: p3d, masks: pointrend}
+  all12_n12-s2: {replica_of: all12_n12, seed: 2, dataset: p3d, masks: pointrend}
 
 # What each setting and seed replica is, for people: the report page shows it and the
 # MLflow experiments quote it. Its own section, so that editing a description reruns no

@@ -80,8 +80,6 @@ def _child(args) -> None:
         masks="pointrend",
         pretrained=False,
         twin=None,
-        seed=0,
-        replica_of=None,
     )
     with tempfile.TemporaryDirectory() as out:
         job = dict(

@@ -217,9 +217,8 @@ class TrainParams(_Section):
     def for_seed(self, k: int) -> TrainParams:
         """These params for seed index ``k`` of a setting: ``seed + k``, the rest equal.
 
-        ``k`` is a setting's ``seed`` (0 for the setting itself, 1, 2, ... for its
-        replicas, :func:`replica_differences`); field reads stay recorded as
-        ``train.*`` reads.
+        ``k`` is a run's seed index (:meth:`Params.seed_index`: 0 for a setting, 1, 2,
+        ... for its replicas); field reads stay recorded as ``train.*`` reads.
         """
         if k == 0:
             return self
@@ -262,11 +261,23 @@ class Setting(_Section):
     # flag (see :func:`twin_differences`); checked when params are loaded, so that a
     # train stage decides "alias or not" from its own setting's keys
     twin: Optional[str]
-    # Seeds: a replica (``replica_of: <setting>``) repeats that setting with seed index
-    # ``seed`` >= 1 (trained with ``train.seed + seed``); the setting itself has 0 and
-    # ``replica_of: null``. Checked at load (see :func:`replica_differences`).
-    seed: int
-    replica_of: Optional[str]
+
+
+@dataclass(frozen=True)
+class Replica(_Section):
+    """A seed replica (``seeds:``): setting ``replica_of`` trained again with
+    ``train.seed + seed``; the setting itself is seed index 0.
+
+    Only the seed index is its own. ``dataset`` and ``masks`` repeat the setting's (checked
+    at load) because ``seeds/dvc.yaml`` names the replica's data folder with them; a stage
+    reads every other field from the setting (:meth:`Params.setting`), so a replica's
+    train stage depends on ``settings.<replica_of>`` and on its own seed.
+    """
+
+    replica_of: str
+    seed: int  # >= 1, unique among the setting's replicas
+    dataset: str
+    masks: str
 
 
 @dataclass(frozen=True)
@@ -283,22 +294,41 @@ class Params(_Section):
     perf: PerfParams
     settings: dict[str, Setting]
     # seed replicas of settings (``replica_of``, ``seed`` >= 1): seeds/dvc.yaml's runs
-    seeds: dict[str, Setting]
+    seeds: dict[str, Replica]
     # what each setting and replica is, for people (the report page, MLflow): a
     # section of its own, so that no computing stage depends on the wording
     descriptions: dict[str, str]
 
     def setting(self, name: str) -> Setting:
-        """The named setting or seed replica, or a ``KeyError`` listing the known names.
+        """The named setting; for a seed replica, the setting it repeats.
 
-        Only that setting's fields count as read, not the whole ``settings`` table.
+        Only that setting's fields count as read, not the whole ``settings`` table (for
+        a replica, its ``replica_of`` too).
+
+        Raises:
+            KeyError: neither a setting nor a replica, listing the known settings.
         """
-        for table in ("settings", "seeds"):
-            entries = object.__getattribute__(self, table)
-            if name in entries:
-                return entries[name]
-        known = sorted(object.__getattribute__(self, "settings"))
-        raise KeyError(f"unknown setting {name!r}; known: {known} and their seeds")
+        settings = object.__getattribute__(self, "settings")
+        replica = self.replica(name)
+        if replica is not None:
+            return settings[replica.replica_of]
+        if name in settings:
+            return settings[name]
+        raise KeyError(
+            f"unknown setting {name!r}; known: {sorted(settings)} and their seeds"
+        )
+
+    def replica(self, name: str) -> Replica | None:
+        """The seed replica ``name`` (``seeds:``), or None for any other name.
+
+        Asking records nothing; reading the replica's fields records them.
+        """
+        return object.__getattribute__(self, "seeds").get(name)
+
+    def seed_index(self, name: str) -> int:
+        """0 for a setting; a replica's ``seed`` (it trains with ``train.seed`` + it)."""
+        replica = self.replica(name)
+        return 0 if replica is None else replica.seed
 
     def loss_weights(self, dataset: str) -> LossWeights:
         """Loss weights of a dataset family (one of :data:`DATASETS`)."""
@@ -736,46 +766,38 @@ def _check_descriptions(params: Params, src: str) -> None:
 
 
 def _check_settings(
-    settings: dict[str, Setting], seeds: dict[str, Setting], src: str
+    settings: dict[str, Setting], seeds: dict[str, Replica], src: str
 ) -> None:
     both = sorted(set(settings) & set(seeds))
     if both:
         raise ParamsError(
             f"{src}: seeds.{both[0]}: also a setting; a replica has its own name"
         )
-    for name, s in {**settings, **seeds}.items():
-        table = "seeds" if name in seeds else "settings"
+    for name, s in settings.items():
         for key, allowed in (("dataset", DATASETS), ("masks", MASK_SOURCES)):
             if getattr(s, key) not in allowed:
                 raise ParamsError(
-                    f"{src}: {table}.{name}.{key}: expected one of {list(allowed)}, "
+                    f"{src}: settings.{name}.{key}: expected one of {list(allowed)}, "
                     f"got {getattr(s, key)!r}"
                 )
         if s.meanshapes < 1:
-            raise ParamsError(f"{src}: {table}.{name}.meanshapes: must be >= 1")
+            raise ParamsError(f"{src}: settings.{name}.meanshapes: must be >= 1")
         if len(s.subdivision) != 2 or not (
             3 <= s.subdivision[0] <= s.subdivision[1] <= 5
         ):
             raise ParamsError(
-                f"{src}: {table}.{name}.subdivision: expected [start, end] levels, 3 <= start <= end"
+                f"{src}: settings.{name}.subdivision: expected [start, end] levels, 3 <= start <= end"
             )
         if not s.classes:
-            raise ParamsError(f"{src}: {table}.{name}.classes: empty")
+            raise ParamsError(f"{src}: settings.{name}.classes: empty")
     _check_twins(settings, src)
     _check_replicas(settings, seeds, src)
 
 
 # What a twin may differ in: the flag and the declaration itself.
 _NOT_COMPARED = ("pretrained", "twin")
-# What a replica may differ in: its seed index and the declaration.
-_NOT_COMPARED_REPLICA = ("seed", "replica_of")
-
-
-def replica_differences(a: Setting, b: Setting) -> list[str]:
-    """The fields in which settings ``a`` and ``b`` differ, but for the seed index,
-    the ``replica_of`` declaration; [] = replicas of each other.
-    """
-    return _differences(a, b, _NOT_COMPARED_REPLICA)
+# The fields a replica repeats from its setting (for seeds/dvc.yaml's paths).
+_REPEATED = ("dataset", "masks")
 
 
 def _differences(a: Setting, b: Setting, ignored: tuple[str, ...]) -> list[str]:
@@ -789,37 +811,31 @@ def _differences(a: Setting, b: Setting, ignored: tuple[str, ...]) -> list[str]:
 
 
 def _check_replicas(
-    settings: dict[str, Setting], seeds: dict[str, Setting], src: str
+    settings: dict[str, Setting], seeds: dict[str, Replica], src: str
 ) -> None:
-    for name, s in settings.items():
-        if s.replica_of is not None or s.seed != 0:
-            raise ParamsError(
-                f"{src}: settings.{name}: seed {s.seed}, replica_of {s.replica_of!r}; a "
-                "setting has seed 0 and replica_of null (its replicas go under seeds:)"
-            )
     seen: dict[tuple[str, int], str] = {}
-    for name, s in seeds.items():
+    for name, r in seeds.items():
         where = f"{src}: seeds.{name}"
-        base = settings.get(s.replica_of) if s.replica_of is not None else None
+        base = settings.get(r.replica_of)
         if base is None:
             raise ParamsError(
-                f"{where}.replica_of: {s.replica_of!r} is not a setting (settings:)"
+                f"{where}.replica_of: {r.replica_of!r} is not a setting (settings:)"
             )
-        if s.seed < 1:
+        if r.seed < 1:
             raise ParamsError(
-                f"{where}.seed: a replica's seed index is >= 1, got {s.seed}"
+                f"{where}.seed: a replica's seed index is >= 1, got {r.seed}"
             )
-        if (s.replica_of, s.seed) in seen:
+        if (r.replica_of, r.seed) in seen:
             raise ParamsError(
-                f"{where}.seed: {s.seed} already taken by {seen[s.replica_of, s.seed]!r}"
+                f"{where}.seed: {r.seed} already taken by {seen[r.replica_of, r.seed]!r}"
             )
-        seen[s.replica_of, s.seed] = name
-        diff = replica_differences(s, base)
-        if diff:
-            raise ParamsError(
-                f"{where}: differs from {s.replica_of!r} in {diff}; a replica differs "
-                "in its seed only"
-            )
+        seen[r.replica_of, r.seed] = name
+        for key in _REPEATED:
+            if getattr(r, key) != getattr(base, key):
+                raise ParamsError(
+                    f"{where}.{key}: {getattr(r, key)!r}, but {r.replica_of!r} has "
+                    f"{getattr(base, key)!r}; a replica repeats its setting's {key}"
+                )
 
 
 def twin_differences(a: Setting, b: Setting) -> list[str]:

@@ -23,8 +23,9 @@ other module asks this one about a setting:
   instead of repeating the run, and later stages read it (:func:`read_alias`);
 - whether its encoder starts from ImageNet weights (:func:`uses_imagenet`);
 - its seeds (:func:`seed_base`, :func:`seed_runs`, :func:`is_replica`): a replica
-  (under ``seeds:``, ``replica_of: <setting>``, ``seed: k``) repeats a setting with
-  ``train.seed + k`` in the second pipeline, ``seeds/dvc.yaml``; its runs are logged to
+  (a :class:`~pipeline.config.Replica` under ``seeds:``, ``replica_of: <setting>``,
+  ``seed: k``) trains that setting with ``train.seed + k`` in the second pipeline,
+  ``seeds/dvc.yaml``; its runs are logged to
   the setting's experiment, tagged with the setting as their seed group, and
   ``seeds/`` decides the claims over them (mean, standard deviation, n), while the
   paper's tables, figures and report page show each setting's own run (index 0).
@@ -144,9 +145,13 @@ def pretrained_twin(name: str, params: Params) -> str | None:
     in the flag and the description, or None (also for a pretrained ``name``).
 
     Its ``twin`` key, checked at load; independent of whether ImageNet weights are
-    given (see :func:`alias_of`).
+    given (see :func:`alias_of`). A seed replica's twin is the twin's replica of the
+    same seed index, or None when there is none.
     """
-    return params.setting(name).twin
+    twin = params.setting(name).twin
+    if twin is None or not is_replica(name, params):
+        return twin
+    return seed_runs(twin, params).get(params.seed_index(name))
 
 
 def alias_of(name: str, params: Params) -> str | None:
@@ -162,20 +167,21 @@ def alias_of(name: str, params: Params) -> str | None:
 
 def seed_base(name: str, params: Params) -> str:
     """The setting that ``name`` is a seed replica of, or ``name`` itself."""
-    return params.setting(name).replica_of or name
+    replica = params.replica(name)
+    return name if replica is None else replica.replica_of
 
 
 def is_replica(name: str, params: Params) -> bool:
     """Whether ``name`` is a seed replica (``seeds:``), not a setting (``settings:``)."""
-    return params.setting(name).replica_of is not None
+    return params.replica(name) is not None
 
 
 def seed_runs(base: str, params: Params) -> dict[int, str]:
     """``{seed index: name}`` of setting ``base`` and its seed replicas, by index."""
     runs = {0: base} if base in params.settings else {}
-    for name, s in params.seeds.items():
-        if s.replica_of == base:
-            runs[s.seed] = name
+    for name, r in params.seeds.items():
+        if r.replica_of == base:
+            runs[r.seed] = name
     return dict(sorted(runs.items()))
 
 

@@ -38,8 +38,10 @@ stages:
         - pipeline/train.py
         - pipeline/train_artifacts.py
         - data/preprocessed/${item.dataset}-${item.masks}
-      params:
-        - seeds.${key}     # every field (the descriptions are a section apart)
+      params:   # the setting it trains (every field) and its own seed index
+        - settings.${item.replica_of}
+        - seeds.${key}.replica_of
+        - seeds.${key}.seed
         - model
         - loss.${item.dataset}
         - loss.vgg_weights
@@ -81,12 +83,12 @@ stages:
         - seeds/models/${key}
         - data/preprocessed/${item.dataset}-${item.masks}
       params:
-        - seeds.${key}.dataset
-        - seeds.${key}.classes
-        - seeds.${key}.masks
-        - seeds.${key}.pretrained
-        - seeds.${key}.seed    # seed and seed group in the metrics
-        - seeds.${key}.replica_of
+        - settings.${item.replica_of}.dataset
+        - settings.${item.replica_of}.classes
+        - settings.${item.replica_of}.masks
+        - settings.${item.replica_of}.pretrained
+        - seeds.${key}.replica_of  # seed group and seed in the metrics
+        - seeds.${key}.seed
         - model.imagenet_weights  # pretrained_used in the metrics
         - loss.vgg_weights        # percept_enabled in the metrics
         - eval                    # the evaluation protocol, every key

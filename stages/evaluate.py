@@ -68,7 +68,7 @@ def main(name: str) -> None:
     )
     m = result.metrics
     m["setting"] = name
-    m["seed_group"], m["seed"] = seed_base(name, params), setting.seed
+    m["seed_group"], m["seed"] = seed_base(name, params), params.seed_index(name)
     m["pretrained_used"] = uses_imagenet(setting, params)
     m["percept_enabled"] = params.loss.vgg_weights is not None
     seconds = time.perf_counter() - t0  # to MLflow only: a wall-clock reading

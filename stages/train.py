@@ -30,7 +30,6 @@ from pipeline.scalars import flat_numbers
 from pipeline.settings import (
     alias_of,
     experiment_of,
-    is_replica,
     mask_set,
     seed_base,
     tables_of,
@@ -44,9 +43,8 @@ from stages.tracking.dvc_outputs import log_checkpoint, log_input_data
 from stages.tracking.runs import RUN_REF_FILE, active_run_ref, stage_run
 
 # The params the train stage reads, as dvc.yaml lists them (``${key}`` = the setting,
-# ``${item.dataset}`` = its dataset; the seeds pipeline reads ``seeds.`` for ``settings.``);
-# tests check this list against both dvc.yaml files. Not the description: editing it
-# retrains nothing (it is in `descriptions:`, a section apart).
+# ``${item.dataset}`` = its dataset); tests check this list against dvc.yaml. Not the
+# description: editing it retrains nothing (it is in `descriptions:`, a section apart).
 TRAIN_PARAMS = (
     "settings.${key}",
     "model",
@@ -58,16 +56,25 @@ TRAIN_PARAMS = (
     "preprocess.jitter_factor",
     "preprocess.flip_probability",
 )
+# A seed replica's (seeds/dvc.yaml, ``${key}`` = the replica): the setting it trains and
+# its own two keys, then the same sections.
+REPLICA_PARAMS = (
+    "settings.${item.replica_of}",
+    "seeds.${key}.replica_of",
+    "seeds.${key}.seed",
+    *TRAIN_PARAMS[1:],
+)
 
 
-def train_params(name: str, dataset: str, replica: bool) -> list[str]:
-    """:data:`TRAIN_PARAMS` for one setting (or seed replica), resolved."""
-    table = "seeds" if replica else "settings"
+def train_params(name: str, dataset: str, replica_of: str | None = None) -> list[str]:
+    """The train params of setting ``name`` (:data:`TRAIN_PARAMS`), or of seed replica
+    ``name`` of setting ``replica_of`` (:data:`REPLICA_PARAMS`), resolved."""
+    keys = TRAIN_PARAMS if replica_of is None else REPLICA_PARAMS
     return [
-        k.replace("settings.${key}", f"{table}.{name}").replace(
-            "${item.dataset}", dataset
-        )
-        for k in TRAIN_PARAMS
+        k.replace("${key}", name)
+        .replace("${item.replica_of}", str(replica_of))
+        .replace("${item.dataset}", dataset)
+        for k in keys
     ]
 
 
@@ -85,11 +92,11 @@ def folder_md5(folder: Path) -> str:
 def main(name: str) -> None:
     params = params_or_exit()
     set_cpu_threads(params.train.cpu_threads)
-    setting = params.setting(name)
-    replica = is_replica(name, params)
-    paths = run_paths(name, replica)
+    setting = params.setting(name)  # a replica's: the setting it trains again
+    replica = params.replica(name)
+    paths = run_paths(name, replica is not None)
     # the params this stage reads (dvc.yaml), nothing else: the run's and scratch's key
-    keys = train_params(name, setting.dataset, replica)
+    keys = train_params(name, setting.dataset, replica and replica.replica_of)
     digest = params.digest(keys)
     if wants_torchrun(params.train.nproc_per_node):
         relaunch("stages.train", [name], params.train.nproc_per_node)
@@ -110,7 +117,7 @@ def main(name: str) -> None:
         "mcmr.setting": name,
         "mcmr.tables": ",".join(tables_of(base)),
         "mcmr.seed_group": base,
-        "mcmr.seed": str(setting.seed),
+        "mcmr.seed": str(params.seed_index(name)),
     }
     with stage_run(
         experiment_of(base), name, f"train@{name}", digest, tags=tags
@@ -162,7 +169,7 @@ def _job(params, setting, folder: Path, scratch: Path, keys, name: str) -> Train
 
     A seed replica trains with ``train.seed`` + its seed index.
     """
-    pp, tp = params.preprocess, params.train.for_seed(setting.seed)
+    pp, tp = params.preprocess, params.train.for_seed(params.seed_index(name))
     train_ds = CropDataset(
         folder,
         "train",
@@ -192,9 +199,10 @@ def _job(params, setting, folder: Path, scratch: Path, keys, name: str) -> Train
 
 def _logged_params(params, name: str, keys, seed_used: int) -> dict:
     """MLflow params: the values dvc.lock records for this stage, under its keys; the
-    setting's fields under setting-independent names (to compare across settings)."""
+    setting's fields (a replica's: its setting's) under setting-independent names, to
+    compare across settings."""
     d = params.to_dict()
-    fields = d["seeds" if name in d["seeds"] else "settings"][name]
+    fields = d["settings"][seed_base(name, params)]
     setting = params.setting(name)
     return {
         **flatten(values_of(d, keys)),

@@ -131,8 +131,6 @@ def run(
         masks="pointrend",
         pretrained=True,
         twin=None,
-        seed=0,
-        replica_of=None,
     )
     job = TrainJob(
         train_ds=FakeCrops(n_train, kill=kill, bad=bad),

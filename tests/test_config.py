@@ -288,11 +288,22 @@ def test_launch_keys_are_left_out_of_the_digest():
 @pytest.mark.parametrize(
     "name, edit, message",
     [
-        # a replica that drifted from its setting would be averaged with another run
+        # a replica's data path (seeds/dvc.yaml) must be its setting's data
+        (
+            "auto4_n4-s1",
+            {"masks": "maskrcnn"},
+            r"seeds[.]auto4_n4-s1[.]masks: 'maskrcnn', but 'auto4_n4' has 'pointrend'",
+        ),
+        (
+            "auto4_n4-s1",
+            {"dataset": "cub"},
+            r"seeds[.]auto4_n4-s1[.]dataset: 'cub', but 'auto4_n4' has 'p3d'",
+        ),
+        # a replica holds its seed index only: the setting's fields are read from it
         (
             "auto4_n4-s1",
             {"meanshapes": 2},
-            r"seeds[.]auto4_n4-s1: differs from 'auto4_n4' in \['meanshapes'\]",
+            r"seeds[.]auto4_n4-s1[.]meanshapes: unknown key",
         ),
         (
             "auto4_n4-s1",
@@ -322,9 +333,7 @@ def test_seed_replicas_are_checked_at_load(name, edit, message):
 
 
 def test_a_setting_is_not_a_replica():
-    with pytest.raises(
-        ParamsError, match=r"settings[.]aerocar_n1: seed 3, replica_of None"
-    ):
+    with pytest.raises(ParamsError, match=r"settings[.]aerocar_n1[.]seed: unknown key"):
         params_from_dict(_with_setting_edit("aerocar_n1", seed=3), src="params.yaml")
     raw = _with_setting_edit("aerocar_n1")
     raw["seeds"]["aerocar_n1"] = raw["seeds"]["aerocar_n1-s1"]
@@ -348,7 +357,27 @@ def test_the_claims_settings_run_three_seeds_each():
         runs = seed_runs(name, p)
         assert sorted(runs) == [0, 1, 2], (name, runs)
         for k, replica in runs.items():
-            assert p.train.for_seed(p.setting(replica).seed).seed == p.train.seed + k
+            assert p.train.for_seed(p.seed_index(replica)).seed == p.train.seed + k
+            assert p.setting(replica) is p.setting(name)
+
+
+def test_a_replica_reads_its_setting_and_its_seed():
+    p = load_params(ROOT / "params.yaml")
+    config.record_reads()
+    try:
+        assert p.replica("cub_n1") is None and p.seed_index("cub_n1") == 0
+        assert config.recorded_reads() == []  # asking whether it is one reads nothing
+        _ = p.setting("auto4_n4-s2").meanshapes, p.seed_index("auto4_n4-s2")
+        reads = config.recorded_reads()
+    finally:
+        config.record_reads(False)
+    assert reads == [
+        "seeds.auto4_n4-s2.replica_of",
+        "seeds.auto4_n4-s2.seed",
+        "settings.auto4_n4.meanshapes",
+    ]
+    with pytest.raises(KeyError, match="unknown setting 'auto4_n4-s9'"):
+        p.setting("auto4_n4-s9")
 
 
 def test_for_seed_keeps_the_reads_recorded():

@@ -71,8 +71,6 @@ def _setting(**kw) -> Setting:
         subdivision=(3, 4),
         pretrained=True,
         twin=None,
-        seed=0,
-        replica_of=None,
     )
     return Setting(**{**base, **kw})
 

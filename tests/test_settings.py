@@ -5,7 +5,7 @@ from pathlib import Path
 
 import pytest
 
-from pipeline.config import Setting, load_params, twin_differences
+from pipeline.config import Replica, Setting, load_params, twin_differences
 from pipeline.settings import (
     OTHER_EXPERIMENT,
     PAPER_TABLES,
@@ -130,8 +130,6 @@ def _bird(**kw):
         subdivision=(3, 4),
         pretrained=True,
         twin=None,
-        seed=0,
-        replica_of=None,
     )
     return Setting(
         dataset="cub", classes=("bird",), meanshapes=14, masks="gt", **{**fields, **kw}
@@ -160,6 +158,17 @@ def test_the_declared_twin_is_the_alias():
     assert alias_of("b", _with_weights(p)) is None  # with weights b trains its own run
 
 
+def test_a_scratch_replica_aliases_the_twin_s_replica_of_its_seed_index():
+    def rep(of, k):
+        return Replica(replica_of=of, seed=k, dataset="cub", masks="gt")
+
+    p = _with_settings(PARAMS, a=_bird(), b=_bird(pretrained=False, twin="a"))
+    p = dataclasses.replace(p, seeds={"a-s1": rep("a", 1), "b-s1": rep("b", 1)})
+    assert alias_of("b-s1", p) == "a-s1"  # same seed index: the same run
+    p = dataclasses.replace(p, seeds={"b-s2": rep("b", 2)})
+    assert alias_of("b-s2", p) is None  # no replica of "a" with seed 2: trains its own
+
+
 def test_a_new_field_takes_part_in_the_twin_relation():
     # A knob added to Setting later must make rows differ without touching config.py.
     Knobbed = dataclasses.make_dataclass(
@@ -174,8 +183,6 @@ def test_a_new_field_takes_part_in_the_twin_relation():
             subdivision=(3, 4),
             pretrained=True,
             twin=None,
-            seed=0,
-            replica_of=None,
         )
         return Knobbed(
             dataset="cub",

@@ -137,14 +137,8 @@ def rehearsal_params(
                 f"unknown settings {unknown}; known: {sorted(raw['settings'])}"
             )
         kept = set(settings)
-        # a kept scratch setting needs its twin (it may alias it), a seed replica
-        # the setting it repeats
-        kept |= {
-            raw["settings"][s][k]
-            for s in settings
-            for k in ("twin", "replica_of")
-            if raw["settings"][s][k]
-        }
+        # a kept scratch setting needs its twin (it may alias it)
+        kept |= {raw["settings"][s]["twin"] for s in settings} - {None}
         raw["settings"] = {k: v for k, v in raw["settings"].items() if k in kept}
         raw["seeds"] = {  # the seed replicas of the kept settings (not rehearsed)
             k: v for k, v in raw["seeds"].items() if v["replica_of"] in kept

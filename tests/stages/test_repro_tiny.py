@@ -96,10 +96,11 @@ def test_second_repro_is_noop_and_edits_are_local(repo):
     status = json.loads(_run([str(BIN / "dvc"), "status", "--json"], dst, env) or "{}")
     assert status == {}, status
     own = {"train@aerocar_n1", "evaluate@aerocar_n1"}
-    # its seed replica repeats it (a YAML merge): the seeds pipeline follows
+    # its seed replica trains it again (settings.aerocar_n1 is in the replica's
+    # params): the seeds pipeline follows
     own |= {f"seeds/dvc.yaml:{g}@aerocar_n1-s1" for g in ("train", "evaluate")}
     own |= {"seeds/dvc.yaml:claims"}
-    row = "aerocar_n1: &aerocar_n1 {dataset: p3d, classes: [aeroplane, car],"
+    row = "aerocar_n1: {dataset: p3d, classes: [aeroplane, car],"
     changed = _status_after(
         dst, env, "params.yaml", row, row.replace("[aeroplane, car]", "[car]")
     )

@@ -127,8 +127,6 @@ def _bird(**kw):
             "subdivision": (3, 3),
             "pretrained": True,
             "twin": None,
-            "seed": 0,
-            "replica_of": None,
             **kw,
         }
     )
@@ -184,8 +182,6 @@ def test_per_class_columns_come_from_the_setting_that_trained_the_class():
         subdivision=(3, 3),
         pretrained=True,
         twin=None,
-        seed=0,
-        replica_of=None,
     )
     plane = dataclasses.replace(car, classes=("aeroplane",))
     params = dataclasses.replace(base, settings={"p": plane, "c": car})
