@@ -190,7 +190,7 @@ def test_two_ranks_one_run_one_checkpoint_same_curve(tmp_path, data, one_process
     # the same scratch key as one process: a run may resume under another launch
     # (the launch keys are no input of the stage's key)
     keys = [
-        load_params(r / "params.yaml").digest(train_params(SETTING, "p3d", False))
+        load_params(r / "params.yaml").digest(train_params(SETTING, "p3d"))
         for r in (repo, one_process)
     ]
     assert keys[0] == keys[1]
