@@ -95,6 +95,7 @@ stages:
         - pipeline/data/maskset.py
         - pipeline/data/preprocess.py
         - pipeline/data/rle.py
+        - pipeline/data/samples.py
         - pipeline/data/schema.py
         - pipeline/data/shapes.py
         - pipeline/geometry
@@ -104,6 +105,8 @@ stages:
       params: [preprocess.image_size, preprocess.pad_factor, data.on_bad_record]
       outs:
         - data/preprocessed/${key}
+        - reports/samples/${key}.png:   # the set's sample sheet, committed like figures
+            cache: false
 
   train:
     foreach: ${settings}
@@ -243,9 +246,7 @@ stages:
       - pipeline/reports.py
       - reports/eval
       - models
-      - data/source/p3d
-      - data/source/cub
-    params: [settings, data.source]
+    params: [settings]
     outs:
       - reports/figures:
           cache: false
@@ -273,6 +274,7 @@ stages:
       - reports/perf.json
       - reports/plots
       - reports/figures
+      - reports/samples
       - reports/eval
       - models
     params: [profile, settings, descriptions, loss.p3d, loss.cub, loss.vgg_weights,

@@ -7,8 +7,8 @@
   with the predicted camera, textured prediction at 5 rotations (paper Fig. 6).
 - ``evolution_<setting>.png``: the meanshapes at the logged epochs (supp. figure).
 - ``weights_<setting>.png``: average meanshape weight and argmax usage, sorted.
-- ``synth_samples.png`` (:func:`contact_sheet`): sample instances of source
-  collections, image and mask side by side.
+
+(The sample sheet of each mask set is preprocessing's: :mod:`pipeline.data.samples`.)
 """
 
 from __future__ import annotations
@@ -18,7 +18,6 @@ from pathlib import Path
 from typing import NamedTuple, Sequence
 
 import numpy as np
-import pyarrow.parquet as pq
 from PIL import Image, ImageDraw, ImageFont
 
 from pipeline.atomic import atomic_file
@@ -314,71 +313,3 @@ def evolution_figure(model_dir: Path, out: Path, max_epochs: int = 6) -> bool:
         out,
     )
     return True
-
-
-def contact_sheet(
-    collection_dir: str | Path | list,
-    out_png: str | Path,
-    per_category: int = 4,
-    cell: int = 72,
-) -> Path:
-    """A grid of sample instances, image and fine mask side by side, a row per category.
-
-    Args:
-        collection_dir: a source collection folder, or a list of them.
-        out_png: the PNG to write (parents are created).
-        per_category: instances shown per category (spread over sub-types).
-        cell: height of each thumbnail in pixels.
-
-    Returns:
-        ``out_png`` as a Path.
-    """
-    dirs = (
-        collection_dir
-        if isinstance(collection_dir, (list, tuple))
-        else [collection_dir]
-    )
-    picks: list[tuple[Path, dict]] = []
-    for d in map(Path, dirs):
-        table = pq.read_table(d / "manifest.parquet").to_pylist()
-        by_cat: dict[str, list[dict]] = {}
-        for r in table:
-            by_cat.setdefault(r["category"], []).append(r)
-        for cat in sorted(by_cat):
-            rs = by_cat[cat]
-            subs = sorted({r["subcategory"] for r in rs})
-            chosen: list[dict] = []
-            for k in range(min(per_category, len(rs))):
-                # sub-types spread evenly over the range, then the next free instance
-                want = subs[int(k * len(subs) / per_category) % len(subs)]
-                cand = [r for r in rs if r["subcategory"] == want and r not in chosen]
-                cand = cand or [r for r in rs if r not in chosen]
-                chosen.append(cand[0])
-            picks += [(d, r) for r in chosen]
-    rows: dict[str, list[tuple[Path, dict]]] = {}
-    for d, r in picks:
-        rows.setdefault(r["category"], []).append((d, r))
-    sample = picks[0][1]
-    cw = round(cell * sample["width"] / sample["height"])
-    label_w = 90
-    sheet = Image.new(
-        "RGB", (label_w + per_category * 2 * cw, len(rows) * cell), (255, 255, 255)
-    )
-    draw = ImageDraw.Draw(sheet)
-    for ri, (cat, items) in enumerate(rows.items()):
-        draw.text((4, ri * cell + cell // 2 - 6), cat, fill=(0, 0, 0))
-        for ci, (d, r) in enumerate(items):
-            img = Image.open(d / r["image"]).convert("RGB").resize((cw, cell))
-            m = (
-                Image.open(d / "masks" / "pointrend" / f"{r['id']}.png")
-                .convert("RGB")
-                .resize((cw, cell))
-            )
-            x = label_w + ci * 2 * cw
-            sheet.paste(img, (x, ri * cell))
-            sheet.paste(m, (x + cw, ri * cell))
-            draw.text((x + 2, ri * cell + 2), f"{r['subcategory']}", fill=(255, 255, 0))
-    out_png = Path(out_png)
-    out_png.parent.mkdir(parents=True, exist_ok=True)
-    save_png(sheet, out_png)
-    return out_png

@@ -23,7 +23,7 @@ from PIL import Image
 
 from pipeline.atomic import atomic_write_text
 from pipeline.config import Params
-from pipeline.settings import PAPER_TABLES, base_settings
+from pipeline.settings import PAPER_TABLES, base_settings, mask_set
 from pipeline.tables import FilledTable, to_markdown
 from pipeline.tables.claims import claims_table
 
@@ -41,6 +41,17 @@ FIGURE_KINDS = (
 def figure_name(kind: str, setting: str) -> str:
     """File name of a per-setting figure under reports/figures/."""
     return f"{kind}_{setting}.png"
+
+
+def mask_sets(params: Params) -> list[str]:
+    """The mask sets the settings train on, sorted: their sample sheets'
+    ``reports/samples/<set>.png`` (preprocessing's, :mod:`pipeline.data.samples`)."""
+    return sorted({mask_set(s) for s in params.settings.values()})
+
+
+SAMPLES_TITLE = (
+    "Samples of each mask set: source image, box (yellow), crop (cyan), mask"
+)
 
 
 def write_reports_readme(
@@ -79,8 +90,8 @@ def write_reports_readme(
     lines += [
         "## Figures",
         "",
-        "- [Synthetic benchmark samples](figures/synth_samples.png)",
-        "",
+        f"- {SAMPLES_TITLE}: "
+        + ", ".join(f"[{m}](samples/{m}.png)" for m in mask_sets(params)),
     ]
     for kind, title in FIGURE_KINDS:
         links = ", ".join(
@@ -395,12 +406,13 @@ def report_html(
     meshes: Mapping[str, Sequence[MeshView]],
     notes: Mapping[str, str] | None = None,
     curves: Mapping[str, Sequence[Mapping[str, Any]]] | None = None,
+    samples: Collection[str] = (),
 ) -> str:
     """The report page: tables beside the paper's numbers, training curves, figures,
     3D viewers.
 
     One HTML file that works opened from the folder (``file://``, offline): figures
-    are relative links into ``figures/``; the meshes are embedded as ``data:`` URIs
+    are relative links into ``figures/`` and ``samples/``; the meshes are embedded as ``data:`` URIs
     (Chromium does not let a ``file://`` page fetch a sibling ``.glb``); the viewer
     is the classic-script (UMD) build of ``@google/model-viewer`` at
     :data:`VIEWER_SRC`, vendored by ``make viewer``. Without it (or without WebGL)
@@ -421,6 +433,8 @@ def report_html(
             ``reports/plots/<setting>.json`` (one dict per epoch: ``epoch``,
             ``train/total``, ``val/mask_iou``, ``val/selection_acc``, ...); a
             setting may be absent or empty.
+        samples: names of the PNG files present under ``samples/`` (the mask sets'
+            sample sheets), shown in that order.
 
     Returns:
         The page's text.
@@ -470,8 +484,9 @@ def report_html(
         '<section id="figures"><h2>Figures</h2>',
     ]
     body.append("<p>The figures of each setting are under its name below.</p>")
-    if "synth_samples.png" in figures:
-        body.append(_img("synth_samples.png", "Synthetic benchmark samples"))
+    if samples:
+        body.append(f"<p>{_e(SAMPLES_TITLE)}:</p>")
+    body += [_img(name, Path(name).stem, "samples") for name in samples]
     body += ["</section>", '<section id="settings"><h2>Settings</h2>']
     body.append(
         "<p>Per setting: reconstructions of a few test images in a 3D viewer "
@@ -512,9 +527,10 @@ def write_report_page(
     meshes: Mapping[str, Sequence[MeshView]],
     notes: Mapping[str, str] | None = None,
     curves: Mapping[str, Sequence[Mapping[str, Any]]] | None = None,
+    samples: Collection[str] = (),
 ) -> None:
     """Write :func:`report_html` of the same arguments to ``path`` atomically."""
-    page = report_html(tables, claims, params, figures, meshes, notes, curves)
+    page = report_html(tables, claims, params, figures, meshes, notes, curves, samples)
     atomic_write_text(path, page)
 
 
@@ -560,8 +576,8 @@ def _table_html(t: FilledTable) -> str:
     )
 
 
-def _img(name: str, title: str) -> str:
-    src = _e(f"figures/{name}")
+def _img(name: str, title: str, folder: str = "figures") -> str:
+    src = _e(f"{folder}/{name}")
     return (
         f'<figure><a href="{src}"><img src="{src}" alt="{_e(title)}" loading="lazy">'
         f"</a><figcaption>{_e(title)}</figcaption></figure>"

@@ -1,4 +1,8 @@
-"""Stage `figures`: every figure as PNG under reports/figures/. Usage: python -m stages.figures"""
+"""Stage `figures`: every setting's figures as PNG under reports/figures/.
+
+Usage: python -m stages.figures
+(Each mask set's sample sheet is preprocessing's: ``reports/samples/``.)
+"""
 
 from __future__ import annotations
 
@@ -6,7 +10,6 @@ import numpy as np
 
 from pipeline.atomic import atomic_dir
 from pipeline.figures import (
-    contact_sheet,
     evolution_figure,
     grid_image,
     meanshape_figure,
@@ -16,7 +19,7 @@ from pipeline.figures import (
 )
 from pipeline.reports import figure_name
 from pipeline.settings import base_settings, read_alias, tables_of
-from stages.common import DATA, MODELS, REPORTS, params_or_exit
+from stages.common import MODELS, REPORTS, params_or_exit
 
 FIGURES = REPORTS / "figures"
 
@@ -24,11 +27,6 @@ FIGURES = REPORTS / "figures"
 def main() -> None:
     params = params_or_exit()
     with atomic_dir(FIGURES) as tmp:
-        if params.data.source == "synthetic":
-            contact_sheet(
-                [DATA / "source" / "p3d", DATA / "source" / "cub"],
-                tmp / "synth_samples.png",
-            )
         for name in base_settings(params):  # seed replicas: in the tables only
             npz = REPORTS / "eval" / name / "figures.npz"
             if not npz.exists():

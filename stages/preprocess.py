@@ -1,6 +1,8 @@
 """Stage `preprocess@<dataset>-<source>`: square crops as packed arrays, once.
 
 Usage: python -m stages.preprocess p3d-pointrend|p3d-maskrcnn|cub-gt
+Writes ``data/preprocessed/<key>`` and the set's sample sheet,
+``reports/samples/<key>.png`` (:func:`pipeline.data.samples.sample_sheet`).
 """
 
 from __future__ import annotations
@@ -9,8 +11,9 @@ import sys
 
 from pipeline.data.errors import DataError
 from pipeline.data.preprocess import preprocess
+from pipeline.data.samples import sample_sheet
 from pipeline.settings import split_mask_set
-from stages.common import DATA, params_or_exit
+from stages.common import DATA, REPORTS, params_or_exit
 
 
 def main(key: str) -> None:
@@ -26,10 +29,16 @@ def main(key: str) -> None:
             on_bad_record=params.data.on_bad_record,
             mask_source=source,
         )
+        sheet = sample_sheet(
+            DATA / "preprocessed" / key,
+            DATA / "source" / dataset,
+            DATA / "masks" / key,
+            REPORTS / "samples" / f"{key}.png",
+        )
     except DataError as e:
         raise SystemExit(f"error: {e}") from None
     crops = ", ".join(f"{split} {m['total']}" for split, m in meta.items())
-    print(f"preprocess@{key}: {crops} crops")
+    print(f"preprocess@{key}: {crops} crops; samples in {sheet}")
 
 
 if __name__ == "__main__":

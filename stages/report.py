@@ -2,7 +2,7 @@
 
 The tables (rebuilt from reports/metrics, as the `tables` stage builds them), the
 training curves of reports/plots (each train stage's log), the PNGs of
-reports/figures, and per setting the meshes of its first qualitative test images
+reports/figures and the mask sets' sample sheets of reports/samples, and per setting the meshes of its first qualitative test images
 (the crops in reports/eval/<setting>/figures.npz) reconstructed by the setting's
 checkpoint and exported by :func:`pipeline.reconstruct.export` (its ``mesh.glb``),
 embedded in the page. The 3D viewer script is not an output: ``make viewer``.
@@ -102,6 +102,7 @@ def main() -> None:
         if (PLOTS / f"{name}.json").exists()
     }
     figures = sorted(p.name for p in (REPORTS / "figures").glob("*.png"))
+    samples = sorted(p.name for p in (REPORTS / "samples").glob("*.png"))
     perf_path = REPORTS / "perf.json"  # the perf stage's measurement
     perf = json.loads(perf_path.read_text()) if perf_path.exists() else None
     write_report_page(
@@ -113,6 +114,7 @@ def main() -> None:
         meshes,
         notes,
         curves,
+        samples,
     )
     kb = PAGE.stat().st_size / 1024
     print(

@@ -108,7 +108,8 @@ def _page(**kw) -> str:
             {"aerocar_n1": {"iou3d_surface": 0.4}, "aerocar_n2": {"iou3d_surface": 0.5}}
         ),
         params=_params(),
-        figures=[figure_name("qualitative", "birds"), "synth_samples.png"],
+        figures=[figure_name("qualitative", "birds")],
+        samples=["cub-gt.png"],
         meshes={
             "birds": [MeshView(g, THUMB, f"test image {i}") for i, g in enumerate(GLB)]
         },
@@ -168,7 +169,7 @@ def test_figures_are_relative_links_to_the_files_present_only():
     srcs = [
         a["src"] for t, a in tags if t == "img" and not a["src"].startswith("data:")
     ]
-    assert srcs == ["figures/synth_samples.png", "figures/qualitative_birds.png"]
+    assert srcs == ["samples/cub-gt.png", "figures/qualitative_birds.png"]
     assert "figures/meanshapes_birds.png" not in _page()
 
 
@@ -193,7 +194,9 @@ def test_write_report_page_and_the_readme_link_to_it(tmp_path):
     write_report_page(tmp_path / "index.html", [TABLE], [], _params(), [], {})
     assert (tmp_path / "index.html").read_text().startswith("<!doctype html>")
     write_reports_readme(tmp_path / "README.md", [TABLE], [], _params())
-    assert "[index.html](index.html)" in (tmp_path / "README.md").read_text()
+    readme = (tmp_path / "README.md").read_text()
+    assert "[index.html](index.html)" in readme
+    assert readme.count("(samples/") == 1  # birds and birds_scratch: one mask set
 
 
 def test_png_bytes_accepts_chw_float_and_hwc_uint8():

@@ -78,8 +78,9 @@ def test_main_writes_the_page_with_meshes_notes_and_tables(ckpt, tmp_path, monke
         tmp_path / "reports" / "eval" / done / "figures.npz", q_input=_crops(5)
     )
     (tmp_path / "reports" / "figures").mkdir()
+    (tmp_path / "reports" / "samples").mkdir()
     Image.new("RGB", (4, 4)).save(
-        tmp_path / "reports" / "figures" / "synth_samples.png"
+        tmp_path / "reports" / "samples" / "p3d-pointrend.png"
     )
     (tmp_path / "reports" / "plots").mkdir()
     log = [
@@ -97,5 +98,5 @@ def test_main_writes_the_page_with_meshes_notes_and_tables(ckpt, tmp_path, monke
     assert section.count("data:model/gltf-binary;base64,") == report.MESHES_PER_SETTING
     assert f"No meshes: repeats {done}." in page
     assert "No meshes: not evaluated." in page
-    assert 'src="figures/synth_samples.png"' in page and "table2" in page
+    assert 'src="samples/p3d-pointrend.png"' in page and "table2" in page
     assert os.path.getsize("reports/index.html") < 1_000_000

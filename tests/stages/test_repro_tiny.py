@@ -21,7 +21,7 @@ import pytest
 import yaml
 
 from pipeline.config import load_params
-from pipeline.reports import FIGURE_KINDS, figure_name
+from pipeline.reports import FIGURE_KINDS, figure_name, mask_sets
 from pipeline.settings import base_settings
 from tools.dvc_graph import (
     compare_params,
@@ -85,7 +85,8 @@ def test_every_figure_exists(repo):
     dst, _ = repo
     params = load_params(dst / "params.yaml")
     figs = dst / "reports" / "figures"
-    assert (figs / "synth_samples.png").stat().st_size > 1000
+    for key in mask_sets(params):  # preprocessing's sample sheets
+        assert (dst / "reports" / "samples" / f"{key}.png").stat().st_size > 1000, key
     for name in base_settings(params):  # seed replicas: in the tables only
         for kind, _ in FIGURE_KINDS:
             assert (figs / figure_name(kind, name)).stat().st_size > 100, (kind, name)

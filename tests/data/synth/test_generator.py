@@ -21,7 +21,6 @@ from pipeline.data.synth import (
     groups,
 )
 from pipeline.data.synth.generator import coarse_mask, tight_bbox
-from pipeline.figures import contact_sheet
 from pipeline.geometry import (
     flip_camera,
     pixel_to_ndc,
@@ -251,17 +250,6 @@ def test_coarse_mask_is_smooth_approximation():
     assert 0.85 < _iou(m, fine) < 1.0
     exact = coarse_mask(fine, tight_bbox(fine), 28, 0.0, np.random.default_rng(0))
     assert _iou(exact, fine) > _iou(m, fine)
-
-
-def test_contact_sheet(collections, tmp_path):
-    out = contact_sheet(
-        [collections["p3d"], collections["cub"]],
-        tmp_path / "fig" / "s.png",
-        per_category=2,
-        cell=32,
-    )
-    img = Image.open(out)
-    assert img.size[1] == 13 * 32
 
 
 def test_generate_rejects_unknown_family(tmp_path):
