@@ -6,8 +6,9 @@
 # them against the imports. params: exactly the keys the stage reads in params.yaml (where
 # `python -m pipeline profile` writes a preset: no stage reads profiles.yaml); the
 # tiny-graph test (tests/stages/test_repro_tiny.py) checks them against the keys each
-# stage read. No output is persist and none is a plain `cache: false` out of a train or
-# evaluate stage, so DVC's run cache restores them (an undone edit retrains nothing).
+# stage read. No output is persist and none is a plain `cache: false` out (DVC keeps no
+# run cache for a stage with one) of a train or evaluate stage or of a data stage
+# upstream of them, so DVC's run cache restores them (an undone edit retrains nothing).
 vars:
   - mask_sets:
       p3d-pointrend: {dataset: p3d, masks: pointrend}
@@ -105,6 +106,7 @@ stages:
       params: [preprocess.image_size, preprocess.pad_factor, data.on_bad_record]
       outs:
         - data/preprocessed/${key}
+      plots:   # an image: `dvc plots show` draws it; a plot keeps the run cache on
         - reports/samples/${key}.png:   # the set's sample sheet, committed like figures
             cache: false
 

@@ -10,6 +10,7 @@ tests/tools/test_dvc_graph.py.
 """
 
 import pytest
+import yaml
 
 from tools.dvc_graph import (
     MLFLOW_ONLY,
@@ -79,3 +80,23 @@ def test_the_tables_are_a_dep_of_the_tables_stage_only_among_the_fan_ins():
     assert covered(tables, _stages("tables")[0].deps)
     for group in ("import", "import_masks", "preprocess"):
         assert not any(covered(tables, s.deps) for s in _stages(group)), group
+
+
+# DVC saves no run cache for a stage with a plain `cache: false` out (metrics and plots
+# excepted: `Stage.run`, dvc/stage/__init__.py) nor with a persist one (`_can_hash`)
+RUN_CACHED = ("import", "import_masks", "preprocess", "train", "evaluate")
+
+
+@pytest.mark.parametrize("dvcfile", ["dvc.yaml", "seeds/dvc.yaml"])
+def test_the_trainings_and_what_they_need_keep_the_run_cache(dvcfile):
+    stages = yaml.safe_load((ROOT / dvcfile).read_text())["stages"]
+    checked = 0
+    for name in RUN_CACHED:
+        if name not in stages:
+            continue
+        checked += 1
+        body = stages[name].get("do", stages[name])
+        for out in body.get("outs", []):
+            path, opts = next(iter(out.items())) if isinstance(out, dict) else (out, {})
+            assert opts.get("cache", True) and not opts.get("persist"), (name, path)
+    assert checked, f"{dvcfile}: none of {RUN_CACHED} (update this test)"
