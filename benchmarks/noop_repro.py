@@ -15,7 +15,7 @@ the ``.dvcignore`` matching inside them), reading the params, building the index
 ``--json``: also one JSON object, the last line of stdout. DVC's status pass runs on
 one thread; the machine's CPU is printed with the figures.
 
-``--cut preprocess,figures`` (template names of ``dvc.yaml``, or ``all``) measures what
+``--cut import_masks,preprocess`` (template names of ``dvc.yaml``, or ``all``) measures what
 the named stages' data-folder dependencies cost: each dependency under
 :data:`CUT_FOLDERS` becomes that folder's ``meta.json``, ``dvc commit -f dvc.yaml``
 records the edited graph (nothing reruns), and the no-op of that graph is timed. The
