@@ -412,9 +412,9 @@ def report_html(
     3D viewers.
 
     One HTML file that works opened from the folder (``file://``, offline): figures
-    are relative links into ``figures/`` and ``samples/``; the meshes are embedded as ``data:`` URIs
-    (Chromium does not let a ``file://`` page fetch a sibling ``.glb``); the viewer
-    is the classic-script (UMD) build of ``@google/model-viewer`` at
+    are relative links into ``figures/`` and ``samples/``; the meshes are embedded as
+    ``data:`` URIs (Chromium does not let a ``file://`` page fetch a sibling ``.glb``);
+    the viewer is the classic-script (UMD) build of ``@google/model-viewer`` at
     :data:`VIEWER_SRC`, vendored by ``make viewer``. Without it (or without WebGL)
     the page says so and still shows the tables, curves and figures. The training
     curves are inline SVG (:func:`curve_svg`), one group per paper table

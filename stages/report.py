@@ -2,8 +2,9 @@
 
 The tables (rebuilt from reports/metrics, as the `tables` stage builds them), the
 training curves of reports/plots (each train stage's log), the PNGs of
-reports/figures and the mask sets' sample sheets of reports/samples, and per setting the meshes of its first qualitative test images
-(the crops in reports/eval/<setting>/figures.npz) reconstructed by the setting's
+reports/figures and the mask sets' sample sheets of reports/samples, and per setting
+the meshes of its first qualitative test images (the crops in
+reports/eval/<setting>/figures.npz) reconstructed by the setting's
 checkpoint and exported by :func:`pipeline.reconstruct.export` (its ``mesh.glb``),
 embedded in the page. The 3D viewer script is not an output: ``make viewer``.
 """

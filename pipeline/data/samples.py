@@ -1,11 +1,11 @@
-"""A sample sheet of a preprocessed mask set: what training will see, for a person to check.
+"""A mask set's sample sheet: what training sees, drawn for a person to check.
 
 Preprocessing writes one per mask set (``reports/samples/<dataset>-<source>.png``): a
 row per category, and per sample the source image, with the object's box (yellow) and
 its square crop (cyan) drawn, beside the imported mask. The samples are objects that
 preprocessing kept, spread over each category's sub-types. Real data and the synthetic
-benchmark get the same sheet, so a wrong import (a shifted box, masks of other objects, a
-mask source that lost thin parts) shows at a glance.
+benchmark get the same sheet, so a wrong import (a shifted box, masks of other
+objects, a mask source that lost thin parts) shows at a glance.
 """
 
 from __future__ import annotations

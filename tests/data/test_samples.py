@@ -1,4 +1,4 @@
-"""The sample sheet of a preprocessed mask set: picks, layout, boxes, masks, atomic write."""
+"""The sample sheet of a mask set: picks, layout, boxes, masks, atomic write."""
 
 from __future__ import annotations
 
