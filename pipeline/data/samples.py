@@ -47,7 +47,7 @@ def pick_samples(rows: list[dict], per_category: int) -> dict[str, list[dict]]:
         chosen: list[dict] = []
         for k in range(min(per_category, len(rs))):
             want = subs[int(k * len(subs) / per_category) % len(subs)]
-            free = [r for r in rs if r["id"] not in {c["id"] for c in chosen}]
+            free = [r for r in rs if r not in chosen]
             chosen.append(next((r for r in free if r["subcategory"] == want), free[0]))
         picks[cat] = chosen
     return picks
